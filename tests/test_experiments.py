@@ -43,8 +43,12 @@ def test_instability_study_cells_and_goals():
     goals = {(g["controller"], g["pose"]): g for g in res.goals()}
     assert set(goals) == {(c, p) for c in ("baseline", "rl") for p in ("true", "estimated")}
     g = goals[("baseline", "true")]
-    dev_r = res.case("baseline", "heavy", "reactive", "true").sim.max_base_deviation_m
-    assert g["deviation_ratio"] == dev_r / heavy.max_base_deviation_m
+    reactive = res.case("baseline", "heavy", "reactive", "true").sim
+    assert not reactive.completed and heavy.completed  # so the ratio is over the common span
+    span = reactive.t[-1]
+    assert g["common_span_s"] == pytest.approx(span)
+    assert g["deviation_ratio"] == pytest.approx(
+        reactive.max_base_deviation_m / heavy.base_deviation[heavy.t <= span + 1e-9].max())
     table = format_instability_table(res)
     assert table.count("\n| ") == 16 and "deviation ratio" in table
 

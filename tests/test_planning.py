@@ -59,6 +59,17 @@ def test_same_seed_same_plan_other_seed_other_plan(default_plan):
             or not np.array_equal(other.result.xz, default_plan.result.xz))
 
 
+def test_the_stored_default_plan_is_the_current_one(default_plan):
+    """tests/data/default_plan.csv (the base of the MPC and arm tests) is what the default
+    scenario plans now: rewrite it with ``BaseTrajectory.to_csv`` when the planner changes."""
+    from pathlib import Path
+
+    stored = BaseTrajectory.from_csv(Path(__file__).parent / "data" / "default_plan.csv")
+    for c in ("t", "x", "z", "pitch", "xd", "zd", "pitchd", "xdd", "zdd"):
+        np.testing.assert_allclose(getattr(stored, c), getattr(default_plan.trajectory, c),
+                                   rtol=0, atol=1e-9, err_msg=c)
+
+
 def test_cli_plan_writes_files_that_read_back(tmp_path, capsys):
     out = tmp_path / "plan"
     assert main(["plan", "--out", str(out), "--json", "--quiet"]) == 0

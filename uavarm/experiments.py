@@ -93,8 +93,9 @@ def build_arm_controller(name: str, robot: AerialManipulator, target: Target,
     (controller, training figures or None)
     """
     pole = scenario.simulation.arm_pole
+    rate = scenario.simulation.arm_torque_rate or math.inf  # 0: no limit
     if name == "baseline":
-        return ComputedTorqueArm(robot, target, base, pole=pole), None
+        return ComputedTorqueArm(robot, target, base, pole=pole, torque_rate=rate), None
     if name == "mpc":
         from uavarm.control.mpc import MpcArm, MpcSettings
 
@@ -104,7 +105,9 @@ def build_arm_controller(name: str, robot: AerialManipulator, target: Target,
         return MpcArm(robot, target, base, settings, branch=scenario.region.elbow), None
     if name == "rl":
         ctl, report = train_rl_controller(robot, target, base, scenario.learning, seed,
-                                          episodes=episodes, pole=pole)
+                                          episodes=episodes, pole=pole,
+                                          smoothing=scenario.simulation.rl_smoothing,
+                                          torque_rate=rate)
         f = report.figures()
         return ctl, {k: f[k] for k in ("episodes", "train_seconds", "rmse_m", "accuracy_pct",
                                        "dp_rmse_m")}

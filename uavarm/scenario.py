@@ -185,6 +185,12 @@ SCHEMA: dict[str, dict[str, Key]] = {
                            above=0.0),
         "arm_pole": Key("float", 0.6, "closed-loop pole of the arm's joint tracking per control "
                         "period, in [0, 1) (0: dead-beat)", minimum=0.0, maximum=0.99),
+        "arm_torque_rate": Key("float", 20.0, "largest change per second of the torque the "
+                               "baseline and RL arm controllers command, per joint (0: no "
+                               "limit)", "N m/s", minimum=0.0),
+        "rl_smoothing": Key("int", 4, "half-width of the window smoothing the Q-policy's EE "
+                            "path before the arm tracks it (0: the grid points themselves)",
+                            "control periods", minimum=0),
     },
 }
 _ARRAY_SECTIONS = ("obstacles",)
@@ -305,6 +311,8 @@ class SimulationSpec:
     position_hz: float = 1.0  # [Hz]
     attitude_hz: float = 5.0  # [Hz]
     arm_pole: float = 0.6  # [-]
+    arm_torque_rate: float = 20.0  # [N m/s]; 0: no limit
+    rl_smoothing: int = 4  # [control periods]
 
 
 @dataclass(frozen=True)

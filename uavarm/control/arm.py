@@ -33,15 +33,27 @@ the references are kept ``JOINT_MARGIN`` inside the joint limits, and the torque
 inverse dynamics (RNEA) of that acceleration for the state as
 measured: the arm angles and rates, the base pose and rates the controller is told and the
 planned base acceleration.
+
+**Torque rate.** The torque then changes by at most ``torque_rate`` [N m/s] per joint from one
+control step to the next (the first step against the gravity torque of the arm held still, as
+the MPC starts). Every shoulder torque reacts on the body, and the rotors have only so much
+pitch moment left while they carry the vehicle (:func:`uavarm.experiments.hover_moment_check`):
+with the heavy arm, about 1.09 N m against the 1.08 N m its weight needs. A torque step of 2 to
+3 N m, which the ramp asks for when the target starts moving under an arm at rest, saturates a
+rotor; the allocator then trades collective thrust for moment and the vehicle sinks (10 cm in
+0.6 s in our runs). At 20 N m/s (1 N m per 50 ms period) the sink is 4 cm and the nominal
+arm's tracking is unchanged; ``torque_rate = inf`` (scenario: 0) leaves the torque free.
 """
 
 from __future__ import annotations
 
+import math
 from typing import Protocol, runtime_checkable
 
 import numpy as np
 import pinocchio as pin
 from numpy.typing import NDArray
+from scipy.signal import savgol_coeffs
 
 from planners.trajectory import BaseTrajectory
 from uavarm.control.plan_table import PlanTable
@@ -51,6 +63,9 @@ from uavarm.targets import Target
 
 TORQUE_SOURCES = ("inverse_dynamics", "table")
 JOINT_MARGIN = 0.02  # [rad] joint references stay this far inside the URDF limits
+ARM_POLE = 0.6  # default closed-loop pole of the joint tracking ([simulation] arm_pole)
+TORQUE_RATE = 20.0  # [N m/s] default largest torque change per second (module docstring)
+SMOOTHING = 4  # [control periods] default half-width of the Q-policy's path smoothing
 
 
 @runtime_checkable
@@ -74,14 +89,21 @@ def ramp_gains(period: float, pole: float) -> tuple[float, float]:
 
 
 class _RampTracker:
-    """Shared machinery: torque toward a joint ramp by RNEA, with its own ``pin.Data``."""
+    """Shared machinery: torque toward a joint ramp by RNEA, its rate limited, with its own
+    ``pin.Data``."""
 
     def __init__(self, robot: AerialManipulator, plan: PlanTable, period: float,
-                 pole: float) -> None:
+                 pole: float, torque_rate: float = TORQUE_RATE) -> None:
+        if not (torque_rate > 0.0):  # NaN fails too
+            raise SimulationError(f"torque rate must be > 0 N m/s, got {torque_rate!r}")
         self.robot = robot
         self.plan = plan
         self.period = float(period)
         self.k1, self.k2 = ramp_gains(self.period, pole)
+        self.torque_rate = float(torque_rate)
+        self._dtau = self.torque_rate * self.period  # [N m] per step (inf: no limit)
+        self._effort = robot.arm_effort_limit
+        self._tau: NDArray | None = None  # the torque of the last step
         self._data = robot.model.createData()
         self._q = np.zeros(robot.nq)
         self._v = np.zeros(robot.nv)
@@ -101,7 +123,18 @@ class _RampTracker:
         q_next = np.clip(q_next, self._lo, self._hi)
         w_ref = (q_next - q_now) / self.period
         a[N_BASE:] = -self.k1 * (q_arm - q_now) - self.k2 * (v_arm - w_ref)
-        return pin.rnea(self.robot.model, self._data, q, v, a)[N_BASE:].copy()
+        tau = np.clip(pin.rnea(self.robot.model, self._data, q, v, a)[N_BASE:], -self._effort,
+                      self._effort)
+        if math.isfinite(self._dtau):
+            if self._tau is None:  # as if the arm had been holding still
+                self._tau = pin.computeGeneralizedGravity(self.robot.model, self._data,
+                                                          q)[N_BASE:].copy()
+            tau = self._tau + np.clip(tau - self._tau, -self._dtau, self._dtau)
+        self._tau = tau
+        return tau.copy()
+
+    def reset(self) -> None:
+        self._tau = None
 
     def ik(self, p: NDArray, pose: NDArray, q_ref: NDArray) -> NDArray | None:
         try:
@@ -131,17 +164,19 @@ class ComputedTorqueArm:
         The planned base trajectory (its acceleration is the feed-forward).
     pole
         Closed-loop pole of the joint tracking, in [0, 1) (module docstring).
+    torque_rate
+        [N m/s] largest torque change per second (module docstring); ``inf``: none.
     """
 
     name = "baseline"
 
     def __init__(self, robot: AerialManipulator, target: Target, base: BaseTrajectory,
-                 pole: float = 0.3) -> None:
+                 pole: float = ARM_POLE, torque_rate: float = TORQUE_RATE) -> None:
         self.target = target
         self._t0 = float(target.t[0])
         self._T = target.dt
         plan = PlanTable.sample(base, target.t[0], target.t[-1], 1.0 / self._T)
-        self._ramp = _RampTracker(robot, plan, self._T, pole)
+        self._ramp = _RampTracker(robot, plan, self._T, pole, torque_rate)
         self.branch, self.reference = self._plan_branch(robot, target, plan)
         self.initial_arm = self.reference[0].copy()
 
@@ -172,7 +207,7 @@ class ComputedTorqueArm:
         return branch, path
 
     def reset(self) -> None:
-        pass
+        self._ramp.reset()
 
     def _ik(self, k: int, pose: NDArray, q_ref: NDArray) -> NDArray:
         try:
@@ -203,12 +238,28 @@ class QPolicyArm:
        scores. When that IK fails the measured angles are binned directly.
     2. **Action.** ``a = policy[k, s]`` (greedy over the allowed actions; "hold" at a dead end);
        the next grid state is ``s' = s + offset(a)``.
-    3. **Torque.** ``torque="inverse_dynamics"`` (default): the EE points of ``s`` at k and of
-       ``s'`` at k+1 (the policy's intended EE motion in the world) are mapped back to arm angles
-       from the base the controller is told (extrapolated by one period for k+1), and the torque
-       is the RNEA of the ramp between them for the measured state (module docstring).
+    3. **Torque.** ``torque="inverse_dynamics"`` (default): the policy's EE path around k is
+       smoothed, and the torque is the RNEA of the ramp toward it for the measured state (module
+       docstring). The path: the EE points (in the world) of the grid states visited at the last
+       ``smoothing`` steps, of ``s`` at k, and of the ``smoothing`` states the greedy policy
+       leads to from there (the MDP's transitions are deterministic, so rolling the policy
+       forward is exact; the path is held past the last step, and before the first step it is
+       ``s``'s point, the arm starting at rest). A Savitzky-Golay filter (the least-squares
+       quadratic through these ``2 smoothing + 1`` points, ``scipy.signal.savgol_coeffs``)
+       evaluates it at k and k+1; the two points are mapped back to arm angles from the base the
+       controller is told (extrapolated by one period for k+1), and the ramp runs between them.
+       With ``smoothing = 0`` the ramp runs between the grid points of ``s`` and ``s'``.
        ``torque="table"``: the MDP's tabulated torque of (k, s, a), computed for the planned base
        and zero joint acceleration, applied as is.
+
+    Why smooth: the grid moves a joint by whole bins (0.056 rad at the shoulder with the default
+    51 bins), often one step and not the next, so a ramp between grid points changes its velocity
+    reference by a bin per period and its torque by 1 to 3 N m: more pitch moment than the
+    rotors have left with the heavy arm on board (module docstring). The smoothed path keeps
+    where the policy takes the EE and spreads each bin over the periods around it; with the
+    default ``smoothing = 4`` on the default scenario (compensated base, true pose) the heavy-arm
+    run completes with 4 cm of base deviation, where the unsmoothed one loses the target at
+    0.65 s, and the nominal arm tracks closer (RMSE 12.5 mm against 23 mm).
 
     The default is the recomputed torque: the tabulated one ignores the joint velocity jumps
     between steps and the actual base state, so held over 50 ms it drifts (the Q-learner's own
@@ -228,36 +279,51 @@ class QPolicyArm:
         Joint tracking pole, in [0, 1).
     torque
         ``"inverse_dynamics"`` or ``"table"``.
+    smoothing
+        Half-width [control periods] of the path's smoothing window, >= 0.
+    torque_rate
+        [N m/s] largest torque change per second (module docstring); ``inf``: none.
     """
 
     name = "rl"
 
     def __init__(self, robot: AerialManipulator, mdp, policy: NDArray[np.integer],
-                 base: BaseTrajectory, pole: float = 0.3,
-                 torque: str = "inverse_dynamics") -> None:
+                 base: BaseTrajectory, pole: float = ARM_POLE,
+                 torque: str = "inverse_dynamics", smoothing: int = SMOOTHING,
+                 torque_rate: float = TORQUE_RATE) -> None:
         if torque not in TORQUE_SOURCES:
             raise SimulationError(f"torque source {torque!r} is not one of "
                                   f"{', '.join(TORQUE_SOURCES)}")
         if policy.shape != (mdp.n_steps, mdp.n_states):
             raise SimulationError(f"policy shape {policy.shape} does not match the MDP "
                                   f"({mdp.n_steps}, {mdp.n_states})")
+        if not (isinstance(smoothing, int | np.integer) and smoothing >= 0):
+            raise SimulationError(f"smoothing must be an integer >= 0 periods, got "
+                                  f"{smoothing!r}")
         self.robot = robot
         self.mdp = mdp
         self.policy = np.asarray(policy)
         self.torque_source = torque
+        self.smoothing = h = int(smoothing)
         self._t0 = float(mdp.t[0])
         self._T = float(mdp.dt.mean())
         plan = PlanTable.sample(base, mdp.t[0], mdp.t[-1], 1.0 / self._T)
-        self._ramp = _RampTracker(robot, plan, self._T, pole)
+        self._ramp = _RampTracker(robot, plan, self._T, pole, torque_rate)
         self._lower = robot.arm_lower
         self._width = (robot.arm_upper - robot.arm_lower) / (mdp.spec.bins - 1)
         self._bins = mdp.spec.bins
+        # rows: the smoothed path at k and at k + 1 from the window's 2h + 1 points
+        self._filter = np.stack([savgol_coeffs(2 * h + 1, 2, pos=h + j, use="dot")
+                                 for j in (0, 1)]) if h > 0 else None
+        self._past: list[NDArray] = []  # EE points of the grid states visited so far
         self.states: list[int] = []  # grid state of every step (for inspection)
         self.actions: list[int] = []
 
     def reset(self) -> None:
         self.states.clear()
         self.actions.clear()
+        self._past.clear()
+        self._ramp.reset()
 
     def grid_state(self, k: int, q_arm: NDArray[np.float64],
                    base: NDArray[np.float64]) -> int:
@@ -270,6 +336,28 @@ class QPolicyArm:
         idx = np.clip(np.rint((q_plan - self._lower) / self._width), 0, self._bins - 1)
         return int(idx[0]) * self._bins + int(idx[1])
 
+    def _action(self, k: int, s: int) -> int:
+        """The greedy action of (k, s); "hold" where it is missing or masked."""
+        a = int(self.policy[k, s])
+        return a if a >= 0 and self.mdp.mask[k, s, a] else 4
+
+    def smoothed_path(self, k: int, s: int) -> NDArray[np.float64]:
+        """The policy's EE path from grid state ``s`` at step ``k``, smoothed, at k and k+1
+        (2, 2) [m] (class docstring; :attr:`smoothing` 0: the grid points themselves)."""
+        mdp, h, K = self.mdp, self.smoothing, self.mdp.n_steps
+        ahead = [mdp.ee[k, s]]
+        for j in range(k, k + max(h, 1)):
+            if j < K:
+                s = s + int(mdp.offsets[self._action(j, s)])
+                ahead.append(mdp.ee[j + 1, s])
+            else:
+                ahead.append(ahead[-1])
+        if self._filter is None:
+            return np.stack(ahead[:2])
+        past = self._past[-h:]
+        window = [ahead[0]] * (h - len(past)) + past + ahead
+        return self._filter @ np.stack(window)
+
     def step(self, t: float, q_arm: NDArray[np.float64], v_arm: NDArray[np.float64],
              base: NDArray[np.float64]) -> NDArray[np.float64]:
         mdp = self.mdp
@@ -279,29 +367,31 @@ class QPolicyArm:
             k = K - 1
         k = max(k, 0)
         s = self.grid_state(k, q_arm, base)
-        a = int(self.policy[k, s])
-        if a < 0 or not mdp.mask[k, s, a]:
-            a = 4  # hold
-        s_next = s + int(mdp.offsets[a])
+        a = self._action(k, s)
         self.states.append(s)
         self.actions.append(a)
         if self.torque_source == "table":
             return np.asarray(mdp.torque(k, s, a), dtype=float)
+        p_now, p_next = self.smoothed_path(k, s)
+        self._past.append(mdp.ee[k, s])
         T = self._T
         pose = base[:3]
-        q_now = self._ramp.ik(mdp.ee[k, s], pose, q_arm)
+        q_now = self._ramp.ik(p_now, pose, q_arm)
         if q_now is None:
             q_now = q_arm
-        q_next = self._ramp.ik(mdp.ee[k + 1, s_next], pose + T * base[3:6], q_now)
+        q_next = self._ramp.ik(p_next, pose + T * base[3:6], q_now)
         if q_next is None:
+            s_next = s + int(mdp.offsets[a])
             q_next = q_now + (mdp.angles[s_next] - mdp.angles[s])
         return self._ramp.torque(t, q_arm, v_arm, base, q_now, q_next)
 
 
 def train_rl_controller(robot: AerialManipulator, target: Target, base: BaseTrajectory,
                         learning, seed: int, *, episodes: int | None = None,
-                        pole: float = 0.3, torque: str = "inverse_dynamics"):
-    """Train the Q-learner on ``base`` (the plan) and wrap its greedy policy.
+                        pole: float = ARM_POLE, torque: str = "inverse_dynamics",
+                        smoothing: int = SMOOTHING, torque_rate: float = TORQUE_RATE):
+    """Train the Q-learner on ``base`` (the plan) and wrap its greedy policy
+    (:class:`QPolicyArm`, which takes ``pole``, ``torque``, ``smoothing`` and ``torque_rate``).
 
     Parameters
     ----------
@@ -327,4 +417,5 @@ def train_rl_controller(robot: AerialManipulator, target: Target, base: BaseTraj
     report = train_tracking(robot, target, base, MdpSpec.from_spec(learning), settings,
                             int(seed), dynamics=False)
     policy = greedy_policy(report.mdp, report.train.q)
-    return QPolicyArm(robot, report.mdp, policy, base, pole=pole, torque=torque), report
+    return QPolicyArm(robot, report.mdp, policy, base, pole=pole, torque=torque,
+                      smoothing=smoothing, torque_rate=torque_rate), report
