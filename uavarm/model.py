@@ -81,6 +81,10 @@ class ArmJoint:
 
 def _rot(theta: NDArray | float, v: NDArray) -> NDArray:
     """Rotate planar vectors ``v`` (..., 2) by ``theta`` about +y."""
+    if v.shape == (2,) and np.ndim(theta) == 0:  # one point: scalar arithmetic (faster)
+        c, s = math.cos(theta), math.sin(theta)
+        x, z = v.tolist()
+        return np.array((c * x + s * z, -s * x + c * z))
     c, s = np.cos(theta), np.sin(theta)
     return np.stack((c * v[..., 0] + s * v[..., 1], -s * v[..., 0] + c * v[..., 1]), axis=-1)
 
@@ -561,12 +565,14 @@ class AerialManipulator:
         if not sols:
             raise UnreachableError(f"target {np.round(p, 4).tolist()} m (body frame) is "
                                    f"unreachable: {why}")
-        ref = np.zeros(2) if q_ref is None else np.asarray(q_ref, dtype=float)
-        return min(sols, key=lambda s: float(np.sum((s - ref) ** 2)))
+        if len(sols) == 1:
+            return sols[0]
+        r0, r1 = (0.0, 0.0) if q_ref is None else np.asarray(q_ref, dtype=float).tolist()
+        return min(sols, key=lambda s: (s[0] - r0) ** 2 + (s[1] - r1) ** 2)
 
     def _target_in_body(self, target: ArrayLike, base: ArrayLike | None) -> NDArray:
         p = np.asarray(target, dtype=float)
-        if p.shape != (2,) or not np.all(np.isfinite(p)):
+        if p.shape != (2,) or not (math.isfinite(p[0]) and math.isfinite(p[1])):
             raise ValueError(f"target must be a finite (x, z) pair, got {target!r}")
         return p if base is None else self.world_to_body(base, p)
 
@@ -575,45 +581,48 @@ class AerialManipulator:
         if self.n_arm != 2:
             raise ModelError(f"{self.source}: analytic IK needs a 2-joint arm, this one has "
                              f"{self.n_arm}; use ik_numeric")
-        a = complex(*self.link_vectors[0])
-        b = complex(*self.link_vectors[1])
-        d = complex(*(p_body - self.mount))
-        la, lb, r = abs(a), abs(b), abs(d)
+        c_ = self.__dict__.get("_ik_consts")
+        if c_ is None:  # the geometry is fixed at load: its constants as Python floats, once
+            a = complex(*self.link_vectors[0].tolist())
+            b = complex(*self.link_vectors[1].tolist())
+            c_ = self._ik_consts = (
+                a, b, abs(a), abs(b), math.atan2(b.imag, b.real) - math.atan2(a.imag, a.real),
+                *self.mount.tolist(), *(float(v) for v in self.arm_axis_signs))
+        a, b, la, lb, psi0, mx, mz, s1, s2 = c_
+        px, pz = p_body.tolist()
+        d = complex(px - mx, pz - mz)
+        r = abs(d)
         c = (r * r - la * la - lb * lb) / (2 * la * lb)
         if c > 1.0 + 1e-12 or c < -1.0 - 1e-12:
             return [], (f"it is {r:.4f} m from the shoulder, outside the arm's "
                         f"[{abs(la - lb):.4f}, {la + lb:.4f}] m")
         gamma = math.acos(min(1.0, max(-1.0, c)))
-        s1, s2 = self.arm_axis_signs
         out: list[NDArray] = []
-        reasons = []
+        phid = math.atan2(d.imag, d.real)
         for g in (gamma, -gamma) if gamma > 0.0 else (gamma,):
             # planar rotation by theta about +y multiplies x + iz by exp(-i theta)
-            psi = math.atan2(b.imag, b.real) - math.atan2(a.imag, a.real) - g
+            psi = psi0 - g
             w = a + b * complex(math.cos(-psi), math.sin(-psi))
-            phi1 = math.atan2(w.imag, w.real) - math.atan2(d.imag, d.real)
-            q = np.array([s1 * _wrap(phi1), s2 * _wrap(psi)])
-            q = self._into_limits(q)
-            if q is None:
-                reasons.append(g)
-                continue
-            out.append(q)
+            phi1 = math.atan2(w.imag, w.real) - phid
+            q = self._into_limits([s1 * _wrap(phi1), s2 * _wrap(psi)])
+            if q is not None:
+                out.append(q)
         why = "" if out else "every elbow branch violates the joint limits " + \
             f"[{self.arm_lower.round(3).tolist()}, {self.arm_upper.round(3).tolist()}] rad"
         return out, why
 
-    def _into_limits(self, q: NDArray) -> NDArray | None:
-        """Shift angles by multiples of 2*pi into the limits if possible."""
-        out = q.copy()
-        for i in range(len(q)):
+    def _into_limits(self, q: list[float]) -> NDArray | None:
+        """Shift angles [rad] by multiples of 2*pi into the limits if possible."""
+        out = []
+        for qi, lo, hi in zip(q, self.arm_lower.tolist(), self.arm_upper.tolist(), strict=True):
             for k in (0, 1, -1, 2, -2):
-                v = q[i] + 2 * math.pi * k
-                if self.arm_lower[i] - 1e-12 <= v <= self.arm_upper[i] + 1e-12:
-                    out[i] = min(max(v, self.arm_lower[i]), self.arm_upper[i])
+                v = qi + 2 * math.pi * k
+                if lo - 1e-12 <= v <= hi + 1e-12:
+                    out.append(min(max(v, lo), hi))
                     break
             else:
                 return None
-        return out
+        return np.array(out)
 
     def ik_numeric(self, target: ArrayLike, base: ArrayLike | None = None,
                    q0: ArrayLike | None = None, *, tol: float = 1e-10, damping: float = 1e-3,

@@ -312,10 +312,12 @@ class QPolicyArm:
         self._lower = robot.arm_lower
         self._width = (robot.arm_upper - robot.arm_lower) / (mdp.spec.bins - 1)
         self._bins = mdp.spec.bins
+        self._lower_l, self._width_l = self._lower.tolist(), self._width.tolist()
         # rows: the smoothed path at k and at k + 1 from the window's 2h + 1 points
         self._filter = np.stack([savgol_coeffs(2 * h + 1, 2, pos=h + j, use="dot")
                                  for j in (0, 1)]) if h > 0 else None
         self._past: list[NDArray] = []  # EE points of the grid states visited so far
+        self._window = np.empty((2 * h + 1 if h > 0 else 2, 2))
         self.states: list[int] = []  # grid state of every step (for inspection)
         self.actions: list[int] = []
 
@@ -333,8 +335,10 @@ class QPolicyArm:
         q_plan = self._ramp.ik(p_now, self.mdp.base[k], q_arm)
         if q_plan is None:
             q_plan = q_arm
-        idx = np.clip(np.rint((q_plan - self._lower) / self._width), 0, self._bins - 1)
-        return int(idx[0]) * self._bins + int(idx[1])
+        (q0, q1), (lo0, lo1), (w0, w1) = q_plan.tolist(), self._lower_l, self._width_l
+        top = self._bins - 1  # round() halves to even, as np.rint does
+        return min(max(round((q0 - lo0) / w0), 0), top) * self._bins + \
+            min(max(round((q1 - lo1) / w1), 0), top)
 
     def _action(self, k: int, s: int) -> int:
         """The greedy action of (k, s); "hold" where it is missing or masked."""
@@ -345,18 +349,22 @@ class QPolicyArm:
         """The policy's EE path from grid state ``s`` at step ``k``, smoothed, at k and k+1
         (2, 2) [m] (class docstring; :attr:`smoothing` 0: the grid points themselves)."""
         mdp, h, K = self.mdp, self.smoothing, self.mdp.n_steps
-        ahead = [mdp.ee[k, s]]
-        for j in range(k, k + max(h, 1)):
+        w = self._window  # rows: the past h points, then k, k + 1, ..., k + h
+        past = self._past[-h:] if h > 0 else []
+        m = h - len(past)
+        w[:m] = mdp.ee[k, s]  # before the first step: s's point (the arm at rest)
+        for i, p in enumerate(past):
+            w[m + i] = p
+        w[h] = mdp.ee[k, s]
+        for i, j in enumerate(range(k, k + max(h, 1)), start=h + 1):
             if j < K:
                 s = s + int(mdp.offsets[self._action(j, s)])
-                ahead.append(mdp.ee[j + 1, s])
+                w[i] = mdp.ee[j + 1, s]
             else:
-                ahead.append(ahead[-1])
+                w[i] = w[i - 1]
         if self._filter is None:
-            return np.stack(ahead[:2])
-        past = self._past[-h:]
-        window = [ahead[0]] * (h - len(past)) + past + ahead
-        return self._filter @ np.stack(window)
+            return w[:2].copy()
+        return self._filter @ w
 
     def step(self, t: float, q_arm: NDArray[np.float64], v_arm: NDArray[np.float64],
              base: NDArray[np.float64]) -> NDArray[np.float64]:
