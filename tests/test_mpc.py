@@ -37,7 +37,7 @@ def _base(target: targets.Target, offset=(0.0, -0.6)) -> BaseTrajectory:
     (dict(w_dtau=float("nan")), "w_dtau"), (dict(solver="x"), "solver"),
     (dict(integrator="euler"), "integrator"), (dict(base_prediction="shift"), "base_prediction"),
     (dict(codegen="yes"), "codegen"), (dict(max_iter=0), "max_iter"),
-    (dict(base_pitch_hz=-2.0), "base_pitch_hz")])
+    (dict(base_pitch_hz=-2.0), "base_pitch_hz"), (dict(hessian="bfgs"), "hessian")])
 def test_bad_settings(kw, pattern):
     with pytest.raises(MpcError, match=pattern):
         MpcSettings(**kw)
@@ -176,6 +176,25 @@ def test_a_solver_exception_applies_the_last_feasible_plan(default_robot):
         np.testing.assert_allclose(tau, planned[:, k])
     assert mpc.stats.fallbacks == [0.05, 0.1]
     assert all("something broke" in e and "knot" in e for e in mpc.stats.events)
+
+
+@pytest.mark.parametrize("kw", [dict(), dict(formulation="inverse"), dict(solver="ipopt")])
+def test_gauss_newton_hessian_reaches_the_exact_hessians_solution(default_robot, kw):
+    """The Gauss-Newton Hessian changes the steps, not the optimum: the same torques (the solver
+    stops at tol 1e-8) in at most one more iteration."""
+    base = _base(TARGET)
+    b = base.at(0.0)
+    q0 = default_robot.ik(TARGET.p[0], base=(b.x, b.z, b.pitch), branch="positive")
+    runs = {}
+    for hessian in ("gauss-newton", "exact"):
+        mpc = ArmMpc(default_robot, TARGET, base, replace(OFF, horizon=8, hessian=hessian, **kw))
+        tau = [mpc.step(k * 0.05, q0 + (0.02 * k, -0.01 * k), (0.1, 0.2)) for k in range(3)]
+        runs[hessian] = np.array(tau), np.array(mpc.stats.iterations), mpc._plan_z
+        assert not mpc.stats.fallbacks
+    (tau_gn, it_gn, z_gn), (tau_ex, it_ex, z_ex) = runs["gauss-newton"], runs["exact"]
+    np.testing.assert_allclose(tau_gn, tau_ex, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(z_gn).ravel(), np.asarray(z_ex).ravel(), atol=1e-6)
+    assert np.all(it_gn <= it_ex + 1)
 
 
 @pytest.mark.skipif(c_compiler() is None, reason="no C compiler")

@@ -97,6 +97,7 @@ FORMULATIONS = ("forward", "inverse")
 INTEGRATORS = ("rk4", "midpoint")
 BASE_PREDICTIONS = ("deviation", "plan")
 CODEGEN = ("auto", "on", "off")
+HESSIANS = ("gauss-newton", "exact")
 _CFLAGS = ("-O2", "-fPIC", "-shared")
 
 
@@ -113,7 +114,7 @@ class MpcSettings:
     ------
     MpcError
         For a horizon < 1, a period <= 0, a negative weight or frequency, or an unknown
-        solver, formulation, integrator, base prediction or codegen mode.
+        solver, formulation, integrator, base prediction, codegen mode or Hessian.
     """
 
     horizon: int = 20  # knots
@@ -137,6 +138,9 @@ class MpcSettings:
     # auto: C, compiled and cached, when a compiler exists and $UAVARM_MPC_CODEGEN is not
     # "off" | on: the same, whatever the environment says | off: CasADi's SX virtual machine
     codegen: str = "auto"
+    # gauss-newton: the cost's residual Jacobians only (no second derivatives of the residuals
+    # or the dynamics) | exact: the Hessian of the Lagrangian
+    hessian: str = "gauss-newton"
 
     def __post_init__(self) -> None:
         if not (isinstance(self.horizon, int) and self.horizon >= 1):
@@ -154,7 +158,8 @@ class MpcSettings:
             raise MpcError(f"mpc: tol must be > 0, got {self.tol!r}")
         for name, choices in (("solver", SOLVERS), ("formulation", FORMULATIONS),
                               ("integrator", INTEGRATORS),
-                              ("base_prediction", BASE_PREDICTIONS), ("codegen", CODEGEN)):
+                              ("base_prediction", BASE_PREDICTIONS), ("codegen", CODEGEN),
+                              ("hessian", HESSIANS)):
             if getattr(self, name) not in choices:
                 raise MpcError(f"mpc: {name} must be one of {', '.join(choices)}, "
                                f"got {getattr(self, name)!r}")
@@ -201,7 +206,8 @@ def _transcribe(opti: ca.Opti, X: list, U: list, robot: AerialManipulator,
                 sym: SymbolicDynamics, s: MpcSettings):
     """Parameters, dynamics, limits and cost of the MPC problem on the given stage variables.
 
-    Returns the parameters (x0, base samples, targets) and the torque expression per stage.
+    Returns the parameters (x0, base samples, targets), the torque expression per stage and
+    the cost's terms as (weight, residual) pairs: the cost is the sum of weight * |residual|^2.
     """
     n, N = robot.n_arm, s.horizon
     rate = s.w_dtau > 0
@@ -211,7 +217,7 @@ def _transcribe(opti: ca.Opti, X: list, U: list, robot: AerialManipulator,
     lo, hi = robot.arm_lower, robot.arm_upper
     eff = robot.arm_effort_limit
     F = _integrator(sym, n, s.dt, s.integrator) if s.formulation == "forward" else None
-    cost = 0
+    terms = []  # (weight, residual)
     torques = []
     for k in range(N):
         q, v = X[k][:n], X[k][n:2 * n]
@@ -225,7 +231,7 @@ def _transcribe(opti: ca.Opti, X: list, U: list, robot: AerialManipulator,
             tau = U[k]
         if rate:
             x_next = ca.vertcat(x_next, tau)
-            cost += s.w_dtau * ca.sumsqr(tau - X[k][2 * n:])
+            terms.append((s.w_dtau, tau - X[k][2 * n:]))
         opti.subject_to(X[k + 1] == x_next)  # the gap constraint first (Fatrop)
         torques.append(tau)
         if k == 0:
@@ -234,13 +240,70 @@ def _transcribe(opti: ca.Opti, X: list, U: list, robot: AerialManipulator,
         if k > 0:
             opti.subject_to(opti.bounded(lo, q, hi))
         ee = sym.ee(ca.vertcat(B[0:3, 2 * k], q))
-        cost += (s.w_ee * ca.sumsqr(ee - P[:, k]) + s.w_tau * ca.sumsqr(tau)
-                 + s.w_v * ca.sumsqr(v))
+        terms += [(s.w_ee, ee - P[:, k]), (s.w_tau, tau), (s.w_v, v)]
     opti.subject_to(opti.bounded(lo, X[N][:n], hi))
     ee_N = sym.ee(ca.vertcat(B[0:3, 2 * N], X[N][:n]))
-    cost += s.w_terminal * ca.sumsqr(ee_N - P[:, N])
-    opti.minimize(cost)
-    return x0, B, P, torques
+    terms.append((s.w_terminal, ee_N - P[:, N]))
+    opti.minimize(sum(w * ca.sumsqr(r) for w, r in terms))
+    return x0, B, P, torques, terms
+
+
+def _gauss_newton_hessian(x: ca.MX, p: ca.MX, f: ca.MX, g: ca.MX, terms: list,
+                          solver: str) -> ca.Function:
+    """``nlp_hess_l`` of the NLP with the Gauss-Newton Hessian ``2 lam_f J^T W J``: J the
+    Jacobian of the cost's residuals (``terms``: (weight, residual) pairs), W their weights; the
+    second derivatives of the residuals and of the constraints are left out. Named and shaped
+    as the one nlpsol makes for ``solver`` (Fatrop: the Lagrangian's gradient too, and the full
+    symmetric Hessian; IPOPT: the upper triangle), so an oracle or a library that offers it is
+    used in its place."""
+    lam_f = ca.MX.sym("lam_f")
+    lam_g = ca.MX.sym("lam_g", g.shape[0])
+    r = ca.vertcat(*[math.sqrt(w) * e for w, e in terms if w > 0])
+    J = ca.jacobian(r, x)
+    H = 2 * lam_f * ca.mtimes(J.T, J)
+    names = ["x", "p", "lam_f", "lam_g"]
+    if solver == "ipopt":
+        return ca.Function("nlp_hess_l", [x, p, lam_f, lam_g], [ca.triu(H)], names,
+                           ["triu_hess_gamma_x_x"])
+    return ca.Function("nlp_hess_l", [x, p, lam_f, lam_g],
+                       [ca.gradient(lam_f * f + ca.dot(lam_g, g), x), H], names,
+                       ["grad_gamma_x", "hess_gamma_x_x"])
+
+
+class _Oracle(ca.Callback):
+    """The NLP ``nlp(x, p) -> (f, g)`` handed to nlpsol: the functions nlpsol asks it for (its
+    derivatives) come from ``nlp`` (an SX function), except those in ``own``, by name."""
+
+    def __init__(self, nlp: ca.Function, own: tuple[ca.Function, ...]) -> None:
+        ca.Callback.__init__(self)
+        self._nlp, self._own = nlp, {f.name(): f for f in own}
+        self.construct("nlp", {})
+
+    def get_n_in(self) -> int:
+        return self._nlp.n_in()
+
+    def get_n_out(self) -> int:
+        return self._nlp.n_out()
+
+    def get_name_in(self, i):
+        return self._nlp.name_in(i)
+
+    def get_name_out(self, i):
+        return self._nlp.name_out(i)
+
+    def get_sparsity_in(self, i):
+        return self._nlp.sparsity_in(i)
+
+    def get_sparsity_out(self, i):
+        return self._nlp.sparsity_out(i)
+
+    def eval(self, arg):
+        return self._nlp.call(arg)
+
+    def get_factory(self, name, s_in, s_out, aux, opts):
+        if name in self._own:
+            return self._own[name]
+        return self._nlp.factory(name, s_in, s_out, aux, opts)
 
 
 def cache_dir() -> Path:
@@ -257,7 +320,8 @@ def c_compiler() -> str | None:
     return None
 
 
-def _compile_nlp(solver: ca.Function) -> tuple[Path | None, str]:
+def _compile_nlp(solver: ca.Function, own: tuple[ca.Function, ...] = ()
+                 ) -> tuple[Path | None, str]:
     """C of an nlpsol's functions, compiled to a shared library cached under the source's hash.
 
     Returns (path of the library or None, a one-line note of what happened).
@@ -268,8 +332,11 @@ def _compile_nlp(solver: ca.Function) -> tuple[Path | None, str]:
     with tempfile.TemporaryDirectory() as tmp:
         cg = ca.CodeGenerator("arm_mpc_nlp.c", {})
         cg.add(solver.oracle())  # "nlp": what nlpsol loads a library by
+        mine = {f.name(): f for f in own}  # in place of the solver's functions of that name
         for name in solver.get_function():
-            cg.add(solver.get_function(name))
+            cg.add(mine.pop(name, None) or solver.get_function(name))
+        for f in mine.values():
+            cg.add(f)
         src = Path(cg.generate(tmp + os.sep))
         text = src.read_bytes()
         key = hashlib.sha256(text + " ".join(_CFLAGS).encode() + ca.__version__.encode())
@@ -347,7 +414,7 @@ class ArmMpc:
             X.append(opti.variable(nx))
             if k < N:
                 U.append(opti.variable(n))
-        x0, B, P, torques = _transcribe(opti, X, U, robot, sym, s)
+        x0, B, P, torques, terms = _transcribe(opti, X, U, robot, sym, s)
         self._N, self._nz = N, (N + 1) * nx + N * n
         # the NLP as Opti built it: variables in declaration order, parameters x0, B, P
         nlp = {"x": opti.x, "p": opti.p, "f": opti.f, "g": opti.g}
@@ -373,19 +440,28 @@ class ArmMpc:
             opts = {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes",
                     "ipopt.max_iter": s.max_iter, "ipopt.tol": s.tol,
                     "ipopt.warm_start_init_point": "yes"}
+        own: tuple[ca.Function, ...] = ()  # functions of ours in place of nlpsol's
+        if s.hessian == "gauss-newton":
+            own = (_gauss_newton_hessian(opti.x, opti.p, opti.f, opti.g, terms, s.solver),)
         self.compiled, self.codegen_note = False, "codegen off"
         solver = None
         if s.codegen == "auto" and os.environ.get("UAVARM_MPC_CODEGEN", "").lower() == "off":
             self.codegen_note = "codegen off ($UAVARM_MPC_CODEGEN)"
         elif s.codegen in ("auto", "on"):
-            lib, self.codegen_note = _compile_nlp(ca.nlpsol("arm_mpc", s.solver, nlp, opts))
+            lib, self.codegen_note = _compile_nlp(ca.nlpsol("arm_mpc", s.solver, nlp, opts),
+                                                  own)
             if lib is not None:
                 try:
                     solver = ca.nlpsol("arm_mpc", s.solver, str(lib), opts)
                     self.compiled = True
                 except RuntimeError as exc:
                     self.codegen_note = f"loading {lib} failed ({str(exc).splitlines()[-1]})"
-        if solver is None:
+        if solver is None and own:  # SX, with our functions: an oracle that hands them out
+            self._oracle = _Oracle(ca.Function("nlp", [opti.x, opti.p], [opti.f, opti.g],
+                                               ["x", "p"], ["f", "g"]).expand(),
+                                   tuple(f.expand() for f in own))
+            solver = ca.nlpsol("arm_mpc", s.solver, self._oracle, opts)
+        elif solver is None:
             solver = ca.nlpsol("arm_mpc", s.solver, nlp, dict(opts, expand=True))
         self._solver = solver
         self._z = np.zeros(self._nz)
@@ -631,7 +707,7 @@ def reference_opti_ipopt(robot: AerialManipulator, target: Target, base: BaseTra
     nx = 3 * n if s.w_dtau > 0 else 2 * n
     Xm = opti.variable(nx, N + 1)
     Um = opti.variable(n, N)
-    x0, B, P, torques = _transcribe(opti, [Xm[:, k] for k in range(N + 1)],
+    x0, B, P, torques, terms = _transcribe(opti, [Xm[:, k] for k in range(N + 1)],
                                     [Um[:, k] for k in range(N)], robot, sym, s)
     opti.solver("ipopt", {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes",
                           "ipopt.tol": s.tol})
