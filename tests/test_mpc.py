@@ -165,12 +165,13 @@ def test_a_solver_exception_applies_the_last_feasible_plan(default_robot):
     b = base.at(0.0)
     q0 = default_robot.ik(TARGET.p[0], base=(b.x, b.z, b.pitch), branch="positive")
     mpc.step(0.0, q0, np.zeros(2))
-    planned = mpc._plan_tau.copy()
+    planned = np.asarray(mpc._plan_tau)
 
-    def broken(**kw):
-        raise RuntimeError("Error in Function::call for 'arm_mpc'\nsomething broke")
+    class Broken:
+        def call(self, args):
+            raise RuntimeError("Error in Function::call for 'arm_mpc'\nsomething broke")
 
-    mpc._solver = broken
+    mpc._solve = lambda m: Broken()
     for k in (1, 2):
         tau = mpc.step(k * 0.05, q0, np.zeros(2))
         np.testing.assert_allclose(tau, planned[:, k])

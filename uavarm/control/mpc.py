@@ -464,12 +464,18 @@ class ArmMpc:
         elif solver is None:
             solver = ca.nlpsol("arm_mpc", s.solver, nlp, dict(opts, expand=True))
         self._solver = solver
-        self._z = np.zeros(self._nz)
-        self._lam_g: NDArray | None = None
+        self._ng = self._lbg0.size
+        self._no_lam = ca.DM.zeros(self._ng)
+        self._solves: dict[int, ca.Function] = {}  # the wrapped solve of each warm-start shift
+        self._lam_g: ca.DM | None = None
         self._tau_last: NDArray | None = None
-        self._plan_z: NDArray | None = None  # last feasible solution, its torques and time
-        self._plan_tau: NDArray | None = None
+        # the last feasible solution (DM, in the solver's order), its torques (DM, n x N), time
+        self._plan_z: ca.DM | None = None
+        self._plan_tau: ca.DM | None = None
         self._plan_t0 = 0.0
+        w = 2.0 * math.pi * np.array([s.base_position_hz, s.base_position_hz, s.base_pitch_hz])
+        tt = 0.5 * s.dt * np.arange(2 * N + 1)
+        self._decay = (w, tt, np.exp(-np.outer(w, tt)))  # the base deviation's decay
         self.stats = MpcStats()
         self.setup_s = time.perf_counter() - began
 
@@ -523,10 +529,8 @@ class ArmMpc:
             return B
         e0 = base_now[:3] - B[0:3, 0]
         de0 = base_now[3:6] - B[3:6, 0]
-        w = 2.0 * math.pi * np.array([s.base_position_hz, s.base_position_hz, s.base_pitch_hz])
+        w, tt, ex = self._decay
         c = de0 + w * e0  # e(s) = exp(-w s) (e0 + c s)
-        tt = 0.5 * s.dt * np.arange(B.shape[1])
-        ex = np.exp(-np.outer(w, tt))
         B = B.copy()
         B[0:3] += ex * (e0[:, None] + c[:, None] * tt)
         B[3:6] += ex * (de0[:, None] - (w * c)[:, None] * tt)
@@ -545,27 +549,58 @@ class ArmMpc:
         q = self.robot.configuration(tuple(pose), q_arm)
         return self.robot.gravity_forces(q)[N_BASE:]
 
-    def _warm_start(self, t: float, x0: NDArray) -> NDArray[np.float64]:
-        """The last feasible solution shifted to the knot of t (the last knot repeated); without
-        one, the state held and the applied torque (forward) or zero acceleration."""
-        N, nx, n = self._N, self._nx, self.n
-        u0 = self._tau_last if self.settings.formulation == "forward" else np.zeros(n)
-        z = np.tile(np.concatenate([x0, u0]), N + 1)[:self._nz]
+    def _warm_start(self, t: float, x0: NDArray) -> tuple[int, ca.DM]:
+        """The warm start of the step at t: (m, z) with z the last feasible solution, to be
+        shifted by m knots (the last knot repeated, see :meth:`_solve`); without one (or past
+        it), m = 0 and z the state held and the applied torque (forward) or zero acceleration.
+        """
         if self._plan_z is not None:
             m = int(round((t - self._plan_t0) / self.settings.dt))
-            if 0 <= m <= N:
-                stage = nx + n
-                old = self._plan_z
-                keep = old[m * stage:]
-                z[:keep.size] = keep
-                if m > 0:  # pad with the last state and input
-                    last = np.concatenate([old[-nx:], old[-nx - n:-nx]])
-                    for k in range(N + 1 - m, N + 1):
-                        z[k * stage:k * stage + nx] = last[:nx]
-                        if k < N:
-                            z[k * stage + nx:(k + 1) * stage] = last[nx:]
-        z[:nx] = x0
-        return z
+            if 0 <= m <= self._N:
+                return m, self._plan_z
+        u0 = self._tau_last if self.settings.formulation == "forward" else np.zeros(self.n)
+        return 0, ca.DM(np.tile(np.concatenate([x0, u0]), self._N + 1)[:self._nz])
+
+    def _solve(self, m: int) -> ca.Function:
+        """The solve of one step as one CasADi function (built once per shift m), so that the
+        arrays cross between Python and CasADi once: ``(w, z, lam_g) -> (z*, lam_g*, plan,
+        head)``. ``w`` is the parameters and the torque being applied (n); ``z`` the solution
+        to warm-start from, shifted by m knots (the last state and input repeated; the input
+        of the stage shifted in is the applied torque, forward, or zero) with its first state
+        set to x0; ``lam_g`` the constraint multipliers (IPOPT warm start). Out: the
+        solution, its multipliers, the torque plan (n, N) and ``[tau at knot 0; sum of the
+        plan]`` (the sum is not finite when an entry is not)."""
+        fn = self._solves.get(m)
+        if fn is not None:
+            return fn
+        N, nx, n, nz = self._N, self._nx, self.n, self._nz
+        stage = nx + n
+        np_ = self._solver.size1_in(1)  # the parameters
+        w = ca.MX.sym("w", np_ + n)
+        z = ca.MX.sym("z", nz)
+        lam = ca.MX.sym("lam_g", self._ng)
+        p, x0 = w[:np_], w[:nx]
+        u0 = w[np_:] if self.settings.formulation == "forward" else ca.MX.zeros(n)
+        if m == 0:
+            z0 = ca.vertcat(x0, z[nx:])
+        else:
+            last = ca.vertcat(z[nz - nx:], z[nz - nx - n:nz - nx])
+            z0 = ca.vertcat(x0, z[m * stage + nx:], u0, *([last] * (m - 1)), z[nz - nx:])
+        lbg, ubg = ca.MX(ca.DM(self._lbg0)), ca.MX(ca.DM(self._ubg0))
+        lbg[self._jl[0].tolist()] = p[self._jl[1].tolist()]
+        ubg[self._ju[0].tolist()] = p[self._ju[1].tolist()]
+        sol = self._solver(x0=z0, p=p, lbg=lbg, ubg=ubg,
+                           lam_g0=lam if self.settings.solver == "ipopt" else 0)
+        zs = sol["x"]
+        if self._plan is None:  # forward: the torques are the inputs
+            plan = ca.horzcat(*[zs[k * stage + nx:(k + 1) * stage] for k in range(N)])
+        else:
+            plan = self._plan(zs, p)
+        head = ca.vertcat(plan[:, 0], ca.sum1(ca.sum2(plan)))
+        fn = ca.Function(f"arm_mpc_step_{m}", [w, z, lam], [zs, sol["lam_g"], plan, head],
+                         ["w", "z", "lam_g0"], ["x", "lam_g", "plan", "head"])
+        self._solves[m] = fn
+        return fn
 
     # ------------------------------------------------------------------ stepping
     def step(self, t: float, q_arm: NDArray[np.float64], v_arm: NDArray[np.float64],
@@ -598,37 +633,28 @@ class ArmMpc:
         if self._tau_last is None:  # the first step: as if the arm had been holding still
             self._tau_last = self._hold(q_arm, B[0:3, 0])
         x0 = np.concatenate([q_arm, v_arm, self._tau_last])[:self._nx]
-        p = np.concatenate([x0, B.ravel(order="F"), self._targets(t).ravel(order="F")])
-        lbg, ubg = self._lbg0.copy(), self._ubg0.copy()
-        lbg[self._jl[0]] = p[self._jl[1]]
-        ubg[self._ju[0]] = p[self._ju[1]]
-        z0 = self._warm_start(t, x0)
-        args = {"x0": z0, "p": p, "lbg": lbg, "ubg": ubg}
-        if self._lam_g is not None and s.solver == "ipopt":
-            args["lam_g0"] = self._lam_g
+        w = np.concatenate([x0, B.ravel(order="F"), self._targets(t).ravel(order="F"),
+                            self._tau_last])
+        m, z0 = self._warm_start(t, x0)
+        lam = self._lam_g if self._lam_g is not None else self._no_lam
         try:
-            sol = self._solver(**args)
-            stats = self._solver.stats()
+            solve = self._solve(m)
+            z, lam_g, plan, head = solve.call([w, z0, lam])
+            stats = solve.stats()
             ok = bool(stats.get("success", False))
             status = str(stats.get("return_status", ""))
             if not isinstance(stats.get("return_status"), str):  # Fatrop's flag is a number
                 status = f"{stats.get('unified_return_status', '')} (flag {status})"
         except RuntimeError as exc:  # an exception inside the solver or a callback
-            sol, stats, ok = None, {}, False
+            stats, ok = {}, False
             status = f"exception: {str(exc).strip().splitlines()[-1]}"
         iters = int(stats.get("iter_count", -1))
         if ok:
-            z = np.asarray(sol["x"]).ravel()
-            if self._plan is None:  # forward: the torques are the inputs
-                stage = self._nx + n
-                plan = np.stack([z[k * stage + self._nx:(k + 1) * stage]
-                                 for k in range(self._N)], axis=1)
-            else:
-                plan = np.asarray(self._plan(z, p))
-            if np.all(np.isfinite(plan)):
+            head = head.nonzeros()
+            if math.isfinite(head[n]):
                 self._plan_z, self._plan_tau, self._plan_t0 = z, plan, t
-                self._lam_g = np.asarray(sol["lam_g"]).ravel()
-                tau = plan[:, 0].copy()
+                self._lam_g = lam_g
+                tau = np.array(head[:n])
             else:
                 ok, status = False, f"{status} with a non-finite plan"
         if not ok:
@@ -651,7 +677,7 @@ class ArmMpc:
         if self._plan_tau is not None:
             m = int(round((t - self._plan_t0) / self.settings.dt))
         if m is not None and 0 <= m < self._N:
-            tau, what = self._plan_tau[:, m].copy(), f"knot {m} of the plan from " \
+            tau, what = np.asarray(self._plan_tau)[:, m], f"knot {m} of the plan from " \
                                                      f"t = {self._plan_t0:.3f} s"
         else:
             tau, what = self._hold(q_arm, pose), "the gravity torque (no feasible plan left)"
