@@ -370,7 +370,7 @@ def _check_vector(name: str, value, size: int) -> NDArray[np.float64]:
             from None
     if a.size != size:
         raise MpcError(f"mpc: {name} must have {size} entries, got {a.size}")
-    if not np.all(np.isfinite(a)):
+    if not np.isfinite(a).all():
         raise MpcError(f"mpc: {name} is not finite: {a.tolist()}")
     return a
 
@@ -473,9 +473,6 @@ class ArmMpc:
         self._plan_z: ca.DM | None = None
         self._plan_tau: ca.DM | None = None
         self._plan_t0 = 0.0
-        w = 2.0 * math.pi * np.array([s.base_position_hz, s.base_position_hz, s.base_pitch_hz])
-        tt = 0.5 * s.dt * np.arange(2 * N + 1)
-        self._decay = (w, tt, np.exp(-np.outer(w, tt)))  # the base deviation's decay
         self.stats = MpcStats()
         self.setup_s = time.perf_counter() - began
 
@@ -496,6 +493,19 @@ class ArmMpc:
         self._base_table = np.vstack([b.x, b.z, b.pitch, b.xd, b.zd, b.pitchd, b.xdd, b.zdd,
                                       b.pitchdd])
         self._target_table = self.target.position_at(tt[::2]).T
+        # the deviation of the base over the horizon is linear in the told one (e0, de0): its
+        # response to each unit deviation, column by column (predicted_base)
+        w = 2.0 * math.pi * np.array([s.base_position_hz, s.base_position_hz, s.base_pitch_hz])
+        tt = 0.5 * s.dt * np.arange(2 * s.horizon + 1)
+        ex = np.exp(-np.outer(w, tt))
+        cols = []
+        for e0, de0 in zip(np.vstack([np.eye(3), np.zeros((3, 3))]),
+                           np.vstack([np.zeros((3, 3)), np.eye(3)]), strict=True):
+            c = de0 + w * e0  # e(s) = exp(-w s) (e0 + c s)
+            cols.append(np.vstack([ex * (e0[:, None] + c[:, None] * tt),
+                                   ex * (de0[:, None] - (w * c)[:, None] * tt),
+                                   ex * ((w * w * c)[:, None] * tt - (w * (c + de0))[:, None])]))
+        self._deviation = np.stack(cols, axis=2)  # (9, 2N + 1, 6)
 
     def _grid_index(self, t: float) -> int | None:
         if not hasattr(self, "_base_table"):
@@ -527,15 +537,7 @@ class ArmMpc:
         B = self._base_samples(t)
         if base_now is None or s.base_prediction == "plan":
             return B
-        e0 = base_now[:3] - B[0:3, 0]
-        de0 = base_now[3:6] - B[3:6, 0]
-        w, tt, ex = self._decay
-        c = de0 + w * e0  # e(s) = exp(-w s) (e0 + c s)
-        B = B.copy()
-        B[0:3] += ex * (e0[:, None] + c[:, None] * tt)
-        B[3:6] += ex * (de0[:, None] - (w * c)[:, None] * tt)
-        B[6:9] += ex * ((w * w * c)[:, None] * tt - (w * (c + de0))[:, None])
-        return B
+        return B + self._deviation @ (base_now[:6] - B[0:6, 0])
 
     def _targets(self, t: float) -> NDArray[np.float64]:
         j = self._grid_index(t)
