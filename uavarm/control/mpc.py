@@ -47,15 +47,32 @@ process model of :mod:`uavarm.estimation` a weight of 1 is enough.
 
 **Solving.** The problem is declared stage by stage (x0, u0, x1, u1, ...) and solved by Fatrop
 (a structure-exploiting interior point method for optimal control); ``solver="ipopt"`` gives
-IPOPT on the same problem. Each step warm-starts from the last solution shifted to the current
-knot. When a C compiler is found (``codegen="auto"``, unless the environment variable
+IPOPT on the same problem. The cost is a sum of weighted squares, so by default
+(``hessian="gauss-newton"``) the solver is given the Gauss-Newton Hessian ``2 J^T W J`` of the
+cost's residuals in place of the Hessian of the Lagrangian: it leaves out the second
+derivatives of the EE residuals and of the RK4 dynamics, which made up more than half of
+Fatrop's time, is positive semi-definite and keeps the stage blocks, so Fatrop's structure
+detection is unchanged. It changes the steps, not the solution: the solver still stops at
+``tol``. Over 10 s of the comparison conditions the median stays at 4 iterations (means
+4.07-4.19 against 4.06-4.14, at most 6 against 5) and every condition's RMSE agrees with the
+exact Hessian's to the 7 digits printed (to 1e-15 m in the benchmark); a test compares the
+two solutions. ``hessian="exact"`` gives the exact Hessian back. Each
+step warm-starts from the last solution shifted to the current knot; the shift, the
+constraint bounds (x0), the solve and the plan's extraction are one CasADi function (one per
+shift), so the arrays cross between Python and CasADi once per step (a crossing costs about
+15 us plus 50 ns per number) and the solution stays a CasADi matrix between steps. When a
+C compiler is found (``codegen="auto"``, unless the environment variable
 ``UAVARM_MPC_CODEGEN`` is ``off``; the test suite sets it), the NLP's functions (objective,
-constraints, their derivatives and the Hessian of the Lagrangian; each stage function generated
-once) are generated as C, compiled once with ``-O2`` and cached on disk under the hash of the
-source (``$UAVARM_CACHE`` or ``~/.cache/uavarm``), so a second process loads the shared
-library at once; without a compiler, or if compiling fails, the same problem is solved on
-CasADi's expanded SX virtual machine (about 3x slower per step). :func:`reference_opti_ipopt` is
-the straightforward formulation (Opti + IPOPT, MX, no expansion, cold start) that
+constraints, their derivatives and the Hessian; each stage function generated once) are
+generated as C, compiled once with ``-O2`` and cached on disk under the hash of the source
+(``$UAVARM_CACHE`` or ``~/.cache/uavarm``), so a second process loads the shared library at
+once; without a compiler, or if compiling fails, the same problem is solved on CasADi's
+expanded SX virtual machine (about 2.5x slower per step). ``benchmarks/mpc.py`` on this 2-core
+machine (horizon 20, RK4, tol 1e-8, the forward formulation compiled): 0.93 ms median per
+step (p95 1.2 ms), of which 0.63 ms inside Fatrop, in 4 iterations, 27x faster than the
+reference, with the reference's RMSE (2.3 um); before the Gauss-Newton Hessian and the single
+CasADi call it took 1.8 ms (1.2 ms in Fatrop). :func:`reference_opti_ipopt` is the
+straightforward formulation (Opti + IPOPT, MX, no expansion, cold start) that
 ``benchmarks/mpc.py`` measures against.
 
 **Failures.** A solver failure (infeasible, iteration limit, an exception inside the solver)
