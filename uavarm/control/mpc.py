@@ -47,15 +47,32 @@ process model of :mod:`uavarm.estimation` a weight of 1 is enough.
 
 **Solving.** The problem is declared stage by stage (x0, u0, x1, u1, ...) and solved by Fatrop
 (a structure-exploiting interior point method for optimal control); ``solver="ipopt"`` gives
-IPOPT on the same problem. Each step warm-starts from the last solution shifted to the current
-knot. When a C compiler is found (``codegen="auto"``, unless the environment variable
+IPOPT on the same problem. The cost is a sum of weighted squares, so by default
+(``hessian="gauss-newton"``) the solver is given the Gauss-Newton Hessian ``2 J^T W J`` of the
+cost's residuals in place of the Hessian of the Lagrangian: it leaves out the second
+derivatives of the EE residuals and of the RK4 dynamics, which made up more than half of
+Fatrop's time, is positive semi-definite and keeps the stage blocks, so Fatrop's structure
+detection is unchanged. It changes the steps, not the solution: the solver still stops at
+``tol``. Over 10 s of the comparison conditions the median stays at 4 iterations (means
+4.07-4.19 against 4.06-4.14, at most 6 against 5) and every condition's RMSE agrees with the
+exact Hessian's to the 7 digits printed (to 1e-15 m in the benchmark); a test compares the
+two solutions. ``hessian="exact"`` gives the exact Hessian back. Each
+step warm-starts from the last solution shifted to the current knot; the shift, the
+constraint bounds (x0), the solve and the plan's extraction are one CasADi function (one per
+shift), so the arrays cross between Python and CasADi once per step (a crossing costs about
+15 us plus 50 ns per number) and the solution stays a CasADi matrix between steps. When a
+C compiler is found (``codegen="auto"``, unless the environment variable
 ``UAVARM_MPC_CODEGEN`` is ``off``; the test suite sets it), the NLP's functions (objective,
-constraints, their derivatives and the Hessian of the Lagrangian; each stage function generated
-once) are generated as C, compiled once with ``-O2`` and cached on disk under the hash of the
-source (``$UAVARM_CACHE`` or ``~/.cache/uavarm``), so a second process loads the shared
-library at once; without a compiler, or if compiling fails, the same problem is solved on
-CasADi's expanded SX virtual machine (about 3x slower per step). :func:`reference_opti_ipopt` is
-the straightforward formulation (Opti + IPOPT, MX, no expansion, cold start) that
+constraints, their derivatives and the Hessian; each stage function generated once) are
+generated as C, compiled once with ``-O2`` and cached on disk under the hash of the source
+(``$UAVARM_CACHE`` or ``~/.cache/uavarm``), so a second process loads the shared library at
+once; without a compiler, or if compiling fails, the same problem is solved on CasADi's
+expanded SX virtual machine (about 2.5x slower per step). ``benchmarks/mpc.py`` on this 2-core
+machine (horizon 20, RK4, tol 1e-8, the forward formulation compiled): 0.93 ms median per
+step (p95 1.2 ms), of which 0.63 ms inside Fatrop, in 4 iterations, 27x faster than the
+reference, with the reference's RMSE (2.3 um); before the Gauss-Newton Hessian and the single
+CasADi call it took 1.8 ms (1.2 ms in Fatrop). :func:`reference_opti_ipopt` is the
+straightforward formulation (Opti + IPOPT, MX, no expansion, cold start) that
 ``benchmarks/mpc.py`` measures against.
 
 **Failures.** A solver failure (infeasible, iteration limit, an exception inside the solver)
@@ -97,6 +114,7 @@ FORMULATIONS = ("forward", "inverse")
 INTEGRATORS = ("rk4", "midpoint")
 BASE_PREDICTIONS = ("deviation", "plan")
 CODEGEN = ("auto", "on", "off")
+HESSIANS = ("gauss-newton", "exact")
 _CFLAGS = ("-O2", "-fPIC", "-shared")
 
 
@@ -113,7 +131,7 @@ class MpcSettings:
     ------
     MpcError
         For a horizon < 1, a period <= 0, a negative weight or frequency, or an unknown
-        solver, formulation, integrator, base prediction or codegen mode.
+        solver, formulation, integrator, base prediction, codegen mode or Hessian.
     """
 
     horizon: int = 20  # knots
@@ -137,6 +155,9 @@ class MpcSettings:
     # auto: C, compiled and cached, when a compiler exists and $UAVARM_MPC_CODEGEN is not
     # "off" | on: the same, whatever the environment says | off: CasADi's SX virtual machine
     codegen: str = "auto"
+    # gauss-newton: the cost's residual Jacobians only (no second derivatives of the residuals
+    # or the dynamics) | exact: the Hessian of the Lagrangian
+    hessian: str = "gauss-newton"
 
     def __post_init__(self) -> None:
         if not (isinstance(self.horizon, int) and self.horizon >= 1):
@@ -154,7 +175,8 @@ class MpcSettings:
             raise MpcError(f"mpc: tol must be > 0, got {self.tol!r}")
         for name, choices in (("solver", SOLVERS), ("formulation", FORMULATIONS),
                               ("integrator", INTEGRATORS),
-                              ("base_prediction", BASE_PREDICTIONS), ("codegen", CODEGEN)):
+                              ("base_prediction", BASE_PREDICTIONS), ("codegen", CODEGEN),
+                              ("hessian", HESSIANS)):
             if getattr(self, name) not in choices:
                 raise MpcError(f"mpc: {name} must be one of {', '.join(choices)}, "
                                f"got {getattr(self, name)!r}")
@@ -201,7 +223,8 @@ def _transcribe(opti: ca.Opti, X: list, U: list, robot: AerialManipulator,
                 sym: SymbolicDynamics, s: MpcSettings):
     """Parameters, dynamics, limits and cost of the MPC problem on the given stage variables.
 
-    Returns the parameters (x0, base samples, targets) and the torque expression per stage.
+    Returns the parameters (x0, base samples, targets), the torque expression per stage and
+    the cost's terms as (weight, residual) pairs: the cost is the sum of weight * |residual|^2.
     """
     n, N = robot.n_arm, s.horizon
     rate = s.w_dtau > 0
@@ -211,7 +234,7 @@ def _transcribe(opti: ca.Opti, X: list, U: list, robot: AerialManipulator,
     lo, hi = robot.arm_lower, robot.arm_upper
     eff = robot.arm_effort_limit
     F = _integrator(sym, n, s.dt, s.integrator) if s.formulation == "forward" else None
-    cost = 0
+    terms = []  # (weight, residual)
     torques = []
     for k in range(N):
         q, v = X[k][:n], X[k][n:2 * n]
@@ -225,7 +248,7 @@ def _transcribe(opti: ca.Opti, X: list, U: list, robot: AerialManipulator,
             tau = U[k]
         if rate:
             x_next = ca.vertcat(x_next, tau)
-            cost += s.w_dtau * ca.sumsqr(tau - X[k][2 * n:])
+            terms.append((s.w_dtau, tau - X[k][2 * n:]))
         opti.subject_to(X[k + 1] == x_next)  # the gap constraint first (Fatrop)
         torques.append(tau)
         if k == 0:
@@ -234,13 +257,70 @@ def _transcribe(opti: ca.Opti, X: list, U: list, robot: AerialManipulator,
         if k > 0:
             opti.subject_to(opti.bounded(lo, q, hi))
         ee = sym.ee(ca.vertcat(B[0:3, 2 * k], q))
-        cost += (s.w_ee * ca.sumsqr(ee - P[:, k]) + s.w_tau * ca.sumsqr(tau)
-                 + s.w_v * ca.sumsqr(v))
+        terms += [(s.w_ee, ee - P[:, k]), (s.w_tau, tau), (s.w_v, v)]
     opti.subject_to(opti.bounded(lo, X[N][:n], hi))
     ee_N = sym.ee(ca.vertcat(B[0:3, 2 * N], X[N][:n]))
-    cost += s.w_terminal * ca.sumsqr(ee_N - P[:, N])
-    opti.minimize(cost)
-    return x0, B, P, torques
+    terms.append((s.w_terminal, ee_N - P[:, N]))
+    opti.minimize(sum(w * ca.sumsqr(r) for w, r in terms))
+    return x0, B, P, torques, terms
+
+
+def _gauss_newton_hessian(x: ca.MX, p: ca.MX, f: ca.MX, g: ca.MX, terms: list,
+                          solver: str) -> ca.Function:
+    """``nlp_hess_l`` of the NLP with the Gauss-Newton Hessian ``2 lam_f J^T W J``: J the
+    Jacobian of the cost's residuals (``terms``: (weight, residual) pairs), W their weights; the
+    second derivatives of the residuals and of the constraints are left out. Named and shaped
+    as the one nlpsol makes for ``solver`` (Fatrop: the Lagrangian's gradient too, and the full
+    symmetric Hessian; IPOPT: the upper triangle), so an oracle or a library that offers it is
+    used in its place."""
+    lam_f = ca.MX.sym("lam_f")
+    lam_g = ca.MX.sym("lam_g", g.shape[0])
+    r = ca.vertcat(*[math.sqrt(w) * e for w, e in terms if w > 0])
+    J = ca.jacobian(r, x)
+    H = 2 * lam_f * ca.mtimes(J.T, J)
+    names = ["x", "p", "lam_f", "lam_g"]
+    if solver == "ipopt":
+        return ca.Function("nlp_hess_l", [x, p, lam_f, lam_g], [ca.triu(H)], names,
+                           ["triu_hess_gamma_x_x"])
+    return ca.Function("nlp_hess_l", [x, p, lam_f, lam_g],
+                       [ca.gradient(lam_f * f + ca.dot(lam_g, g), x), H], names,
+                       ["grad_gamma_x", "hess_gamma_x_x"])
+
+
+class _Oracle(ca.Callback):
+    """The NLP ``nlp(x, p) -> (f, g)`` handed to nlpsol: the functions nlpsol asks it for (its
+    derivatives) come from ``nlp`` (an SX function), except those in ``own``, by name."""
+
+    def __init__(self, nlp: ca.Function, own: tuple[ca.Function, ...]) -> None:
+        ca.Callback.__init__(self)
+        self._nlp, self._own = nlp, {f.name(): f for f in own}
+        self.construct("nlp", {})
+
+    def get_n_in(self) -> int:
+        return self._nlp.n_in()
+
+    def get_n_out(self) -> int:
+        return self._nlp.n_out()
+
+    def get_name_in(self, i):
+        return self._nlp.name_in(i)
+
+    def get_name_out(self, i):
+        return self._nlp.name_out(i)
+
+    def get_sparsity_in(self, i):
+        return self._nlp.sparsity_in(i)
+
+    def get_sparsity_out(self, i):
+        return self._nlp.sparsity_out(i)
+
+    def eval(self, arg):
+        return self._nlp.call(arg)
+
+    def get_factory(self, name, s_in, s_out, aux, opts):
+        if name in self._own:
+            return self._own[name]
+        return self._nlp.factory(name, s_in, s_out, aux, opts)
 
 
 def cache_dir() -> Path:
@@ -257,7 +337,8 @@ def c_compiler() -> str | None:
     return None
 
 
-def _compile_nlp(solver: ca.Function) -> tuple[Path | None, str]:
+def _compile_nlp(solver: ca.Function, own: tuple[ca.Function, ...] = ()
+                 ) -> tuple[Path | None, str]:
     """C of an nlpsol's functions, compiled to a shared library cached under the source's hash.
 
     Returns (path of the library or None, a one-line note of what happened).
@@ -268,8 +349,11 @@ def _compile_nlp(solver: ca.Function) -> tuple[Path | None, str]:
     with tempfile.TemporaryDirectory() as tmp:
         cg = ca.CodeGenerator("arm_mpc_nlp.c", {})
         cg.add(solver.oracle())  # "nlp": what nlpsol loads a library by
+        mine = {f.name(): f for f in own}  # in place of the solver's functions of that name
         for name in solver.get_function():
-            cg.add(solver.get_function(name))
+            cg.add(mine.pop(name, None) or solver.get_function(name))
+        for f in mine.values():
+            cg.add(f)
         src = Path(cg.generate(tmp + os.sep))
         text = src.read_bytes()
         key = hashlib.sha256(text + " ".join(_CFLAGS).encode() + ca.__version__.encode())
@@ -303,7 +387,7 @@ def _check_vector(name: str, value, size: int) -> NDArray[np.float64]:
             from None
     if a.size != size:
         raise MpcError(f"mpc: {name} must have {size} entries, got {a.size}")
-    if not np.all(np.isfinite(a)):
+    if not np.isfinite(a).all():
         raise MpcError(f"mpc: {name} is not finite: {a.tolist()}")
     return a
 
@@ -347,7 +431,7 @@ class ArmMpc:
             X.append(opti.variable(nx))
             if k < N:
                 U.append(opti.variable(n))
-        x0, B, P, torques = _transcribe(opti, X, U, robot, sym, s)
+        x0, B, P, torques, terms = _transcribe(opti, X, U, robot, sym, s)
         self._N, self._nz = N, (N + 1) * nx + N * n
         # the NLP as Opti built it: variables in declaration order, parameters x0, B, P
         nlp = {"x": opti.x, "p": opti.p, "f": opti.f, "g": opti.g}
@@ -373,26 +457,38 @@ class ArmMpc:
             opts = {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes",
                     "ipopt.max_iter": s.max_iter, "ipopt.tol": s.tol,
                     "ipopt.warm_start_init_point": "yes"}
+        own: tuple[ca.Function, ...] = ()  # functions of ours in place of nlpsol's
+        if s.hessian == "gauss-newton":
+            own = (_gauss_newton_hessian(opti.x, opti.p, opti.f, opti.g, terms, s.solver),)
         self.compiled, self.codegen_note = False, "codegen off"
         solver = None
         if s.codegen == "auto" and os.environ.get("UAVARM_MPC_CODEGEN", "").lower() == "off":
             self.codegen_note = "codegen off ($UAVARM_MPC_CODEGEN)"
         elif s.codegen in ("auto", "on"):
-            lib, self.codegen_note = _compile_nlp(ca.nlpsol("arm_mpc", s.solver, nlp, opts))
+            lib, self.codegen_note = _compile_nlp(ca.nlpsol("arm_mpc", s.solver, nlp, opts),
+                                                  own)
             if lib is not None:
                 try:
                     solver = ca.nlpsol("arm_mpc", s.solver, str(lib), opts)
                     self.compiled = True
                 except RuntimeError as exc:
                     self.codegen_note = f"loading {lib} failed ({str(exc).splitlines()[-1]})"
-        if solver is None:
+        if solver is None and own:  # SX, with our functions: an oracle that hands them out
+            self._oracle = _Oracle(ca.Function("nlp", [opti.x, opti.p], [opti.f, opti.g],
+                                               ["x", "p"], ["f", "g"]).expand(),
+                                   tuple(f.expand() for f in own))
+            solver = ca.nlpsol("arm_mpc", s.solver, self._oracle, opts)
+        elif solver is None:
             solver = ca.nlpsol("arm_mpc", s.solver, nlp, dict(opts, expand=True))
         self._solver = solver
-        self._z = np.zeros(self._nz)
-        self._lam_g: NDArray | None = None
+        self._ng = self._lbg0.size
+        self._no_lam = ca.DM.zeros(self._ng)
+        self._solves: dict[int, ca.Function] = {}  # the wrapped solve of each warm-start shift
+        self._lam_g: ca.DM | None = None
         self._tau_last: NDArray | None = None
-        self._plan_z: NDArray | None = None  # last feasible solution, its torques and time
-        self._plan_tau: NDArray | None = None
+        # the last feasible solution (DM, in the solver's order), its torques (DM, n x N), time
+        self._plan_z: ca.DM | None = None
+        self._plan_tau: ca.DM | None = None
         self._plan_t0 = 0.0
         self.stats = MpcStats()
         self.setup_s = time.perf_counter() - began
@@ -414,6 +510,19 @@ class ArmMpc:
         self._base_table = np.vstack([b.x, b.z, b.pitch, b.xd, b.zd, b.pitchd, b.xdd, b.zdd,
                                       b.pitchdd])
         self._target_table = self.target.position_at(tt[::2]).T
+        # the deviation of the base over the horizon is linear in the told one (e0, de0): its
+        # response to each unit deviation, column by column (predicted_base)
+        w = 2.0 * math.pi * np.array([s.base_position_hz, s.base_position_hz, s.base_pitch_hz])
+        tt = 0.5 * s.dt * np.arange(2 * s.horizon + 1)
+        ex = np.exp(-np.outer(w, tt))
+        cols = []
+        for e0, de0 in zip(np.vstack([np.eye(3), np.zeros((3, 3))]),
+                           np.vstack([np.zeros((3, 3)), np.eye(3)]), strict=True):
+            c = de0 + w * e0  # e(s) = exp(-w s) (e0 + c s)
+            cols.append(np.vstack([ex * (e0[:, None] + c[:, None] * tt),
+                                   ex * (de0[:, None] - (w * c)[:, None] * tt),
+                                   ex * ((w * w * c)[:, None] * tt - (w * (c + de0))[:, None])]))
+        self._deviation = np.stack(cols, axis=2)  # (9, 2N + 1, 6)
 
     def _grid_index(self, t: float) -> int | None:
         if not hasattr(self, "_base_table"):
@@ -445,17 +554,7 @@ class ArmMpc:
         B = self._base_samples(t)
         if base_now is None or s.base_prediction == "plan":
             return B
-        e0 = base_now[:3] - B[0:3, 0]
-        de0 = base_now[3:6] - B[3:6, 0]
-        w = 2.0 * math.pi * np.array([s.base_position_hz, s.base_position_hz, s.base_pitch_hz])
-        c = de0 + w * e0  # e(s) = exp(-w s) (e0 + c s)
-        tt = 0.5 * s.dt * np.arange(B.shape[1])
-        ex = np.exp(-np.outer(w, tt))
-        B = B.copy()
-        B[0:3] += ex * (e0[:, None] + c[:, None] * tt)
-        B[3:6] += ex * (de0[:, None] - (w * c)[:, None] * tt)
-        B[6:9] += ex * ((w * w * c)[:, None] * tt - (w * (c + de0))[:, None])
-        return B
+        return B + self._deviation @ (base_now[:6] - B[0:6, 0])
 
     def _targets(self, t: float) -> NDArray[np.float64]:
         j = self._grid_index(t)
@@ -469,27 +568,58 @@ class ArmMpc:
         q = self.robot.configuration(tuple(pose), q_arm)
         return self.robot.gravity_forces(q)[N_BASE:]
 
-    def _warm_start(self, t: float, x0: NDArray) -> NDArray[np.float64]:
-        """The last feasible solution shifted to the knot of t (the last knot repeated); without
-        one, the state held and the applied torque (forward) or zero acceleration."""
-        N, nx, n = self._N, self._nx, self.n
-        u0 = self._tau_last if self.settings.formulation == "forward" else np.zeros(n)
-        z = np.tile(np.concatenate([x0, u0]), N + 1)[:self._nz]
+    def _warm_start(self, t: float, x0: NDArray) -> tuple[int, ca.DM]:
+        """The warm start of the step at t: (m, z) with z the last feasible solution, to be
+        shifted by m knots (the last knot repeated, see :meth:`_solve`); without one (or past
+        it), m = 0 and z the state held and the applied torque (forward) or zero acceleration.
+        """
         if self._plan_z is not None:
             m = int(round((t - self._plan_t0) / self.settings.dt))
-            if 0 <= m <= N:
-                stage = nx + n
-                old = self._plan_z
-                keep = old[m * stage:]
-                z[:keep.size] = keep
-                if m > 0:  # pad with the last state and input
-                    last = np.concatenate([old[-nx:], old[-nx - n:-nx]])
-                    for k in range(N + 1 - m, N + 1):
-                        z[k * stage:k * stage + nx] = last[:nx]
-                        if k < N:
-                            z[k * stage + nx:(k + 1) * stage] = last[nx:]
-        z[:nx] = x0
-        return z
+            if 0 <= m <= self._N:
+                return m, self._plan_z
+        u0 = self._tau_last if self.settings.formulation == "forward" else np.zeros(self.n)
+        return 0, ca.DM(np.tile(np.concatenate([x0, u0]), self._N + 1)[:self._nz])
+
+    def _solve(self, m: int) -> ca.Function:
+        """The solve of one step as one CasADi function (built once per shift m), so that the
+        arrays cross between Python and CasADi once: ``(w, z, lam_g) -> (z*, lam_g*, plan,
+        head)``. ``w`` is the parameters and the torque being applied (n); ``z`` the solution
+        to warm-start from, shifted by m knots (the last state and input repeated; the input
+        of the stage shifted in is the applied torque, forward, or zero) with its first state
+        set to x0; ``lam_g`` the constraint multipliers (IPOPT warm start). Out: the
+        solution, its multipliers, the torque plan (n, N) and ``[tau at knot 0; sum of the
+        plan]`` (the sum is not finite when an entry is not)."""
+        fn = self._solves.get(m)
+        if fn is not None:
+            return fn
+        N, nx, n, nz = self._N, self._nx, self.n, self._nz
+        stage = nx + n
+        np_ = self._solver.size1_in(1)  # the parameters
+        w = ca.MX.sym("w", np_ + n)
+        z = ca.MX.sym("z", nz)
+        lam = ca.MX.sym("lam_g", self._ng)
+        p, x0 = w[:np_], w[:nx]
+        u0 = w[np_:] if self.settings.formulation == "forward" else ca.MX.zeros(n)
+        if m == 0:
+            z0 = ca.vertcat(x0, z[nx:])
+        else:
+            last = ca.vertcat(z[nz - nx:], z[nz - nx - n:nz - nx])
+            z0 = ca.vertcat(x0, z[m * stage + nx:], u0, *([last] * (m - 1)), z[nz - nx:])
+        lbg, ubg = ca.MX(ca.DM(self._lbg0)), ca.MX(ca.DM(self._ubg0))
+        lbg[self._jl[0].tolist()] = p[self._jl[1].tolist()]
+        ubg[self._ju[0].tolist()] = p[self._ju[1].tolist()]
+        sol = self._solver(x0=z0, p=p, lbg=lbg, ubg=ubg,
+                           lam_g0=lam if self.settings.solver == "ipopt" else 0)
+        zs = sol["x"]
+        if self._plan is None:  # forward: the torques are the inputs
+            plan = ca.horzcat(*[zs[k * stage + nx:(k + 1) * stage] for k in range(N)])
+        else:
+            plan = self._plan(zs, p)
+        head = ca.vertcat(plan[:, 0], ca.sum1(ca.sum2(plan)))
+        fn = ca.Function(f"arm_mpc_step_{m}", [w, z, lam], [zs, sol["lam_g"], plan, head],
+                         ["w", "z", "lam_g0"], ["x", "lam_g", "plan", "head"])
+        self._solves[m] = fn
+        return fn
 
     # ------------------------------------------------------------------ stepping
     def step(self, t: float, q_arm: NDArray[np.float64], v_arm: NDArray[np.float64],
@@ -522,37 +652,28 @@ class ArmMpc:
         if self._tau_last is None:  # the first step: as if the arm had been holding still
             self._tau_last = self._hold(q_arm, B[0:3, 0])
         x0 = np.concatenate([q_arm, v_arm, self._tau_last])[:self._nx]
-        p = np.concatenate([x0, B.ravel(order="F"), self._targets(t).ravel(order="F")])
-        lbg, ubg = self._lbg0.copy(), self._ubg0.copy()
-        lbg[self._jl[0]] = p[self._jl[1]]
-        ubg[self._ju[0]] = p[self._ju[1]]
-        z0 = self._warm_start(t, x0)
-        args = {"x0": z0, "p": p, "lbg": lbg, "ubg": ubg}
-        if self._lam_g is not None and s.solver == "ipopt":
-            args["lam_g0"] = self._lam_g
+        w = np.concatenate([x0, B.ravel(order="F"), self._targets(t).ravel(order="F"),
+                            self._tau_last])
+        m, z0 = self._warm_start(t, x0)
+        lam = self._lam_g if self._lam_g is not None else self._no_lam
         try:
-            sol = self._solver(**args)
-            stats = self._solver.stats()
+            solve = self._solve(m)
+            z, lam_g, plan, head = solve.call([w, z0, lam])
+            stats = solve.stats()
             ok = bool(stats.get("success", False))
             status = str(stats.get("return_status", ""))
             if not isinstance(stats.get("return_status"), str):  # Fatrop's flag is a number
                 status = f"{stats.get('unified_return_status', '')} (flag {status})"
         except RuntimeError as exc:  # an exception inside the solver or a callback
-            sol, stats, ok = None, {}, False
+            stats, ok = {}, False
             status = f"exception: {str(exc).strip().splitlines()[-1]}"
         iters = int(stats.get("iter_count", -1))
         if ok:
-            z = np.asarray(sol["x"]).ravel()
-            if self._plan is None:  # forward: the torques are the inputs
-                stage = self._nx + n
-                plan = np.stack([z[k * stage + self._nx:(k + 1) * stage]
-                                 for k in range(self._N)], axis=1)
-            else:
-                plan = np.asarray(self._plan(z, p))
-            if np.all(np.isfinite(plan)):
+            head = head.nonzeros()
+            if math.isfinite(head[n]):
                 self._plan_z, self._plan_tau, self._plan_t0 = z, plan, t
-                self._lam_g = np.asarray(sol["lam_g"]).ravel()
-                tau = plan[:, 0].copy()
+                self._lam_g = lam_g
+                tau = np.array(head[:n])
             else:
                 ok, status = False, f"{status} with a non-finite plan"
         if not ok:
@@ -575,7 +696,7 @@ class ArmMpc:
         if self._plan_tau is not None:
             m = int(round((t - self._plan_t0) / self.settings.dt))
         if m is not None and 0 <= m < self._N:
-            tau, what = self._plan_tau[:, m].copy(), f"knot {m} of the plan from " \
+            tau, what = np.asarray(self._plan_tau)[:, m], f"knot {m} of the plan from " \
                                                      f"t = {self._plan_t0:.3f} s"
         else:
             tau, what = self._hold(q_arm, pose), "the gravity torque (no feasible plan left)"
@@ -631,7 +752,7 @@ def reference_opti_ipopt(robot: AerialManipulator, target: Target, base: BaseTra
     nx = 3 * n if s.w_dtau > 0 else 2 * n
     Xm = opti.variable(nx, N + 1)
     Um = opti.variable(n, N)
-    x0, B, P, torques = _transcribe(opti, [Xm[:, k] for k in range(N + 1)],
+    x0, B, P, torques, terms = _transcribe(opti, [Xm[:, k] for k in range(N + 1)],
                                     [Um[:, k] for k in range(N)], robot, sym, s)
     opti.solver("ipopt", {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes",
                           "ipopt.tol": s.tol})
