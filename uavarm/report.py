@@ -289,12 +289,14 @@ def _stage_instability(w: _Writer, ctx: dict, opts: ReportOptions) -> None:
     w.text(_table(["controller", "arm", "base control", "pose", "completed", "max base dev. [m]",
                    "max pitch [rad]", "RMSE [m]", "accuracy [%]", "estimation RMSE [m]"], rows))
     goals = [[g.get("controller"), g.get("pose"), g.get("deviation_ratio"),
-              g.get("common_span_s"), g.get("accuracy_drop_points")] for g in res.goals()]
+              g.get("common_span_s"), g.get("accuracy_drop_points"),
+              "yes" if g.get("deviation_goal_met") and g.get("accuracy_goal_met") else "no"]
+             for g in res.goals()]
     w.text("Goals (heavy arm): reactive/compensated deviation ratio ≥ 3, over the time both "
            "runs cover (a run stopped by an event has flown less), and accuracy within 2 "
            "points of the nominal arm.\n\n" + _table(
                ["controller", "pose", "deviation ratio", "over the first [s]",
-                "accuracy drop [points]"], goals))
+                "accuracy drop [points]", "goals met"], goals))
     moments = [[arm, m["hover_moment_max_Nm"], m["hover_moment_median_Nm"],
                 m["moment_budget_Nm"], m["over_budget_pct"]] for arm, m in res.moments.items()]
     w.text("What the rotors can hold: the pitch moment the arm's weight puts on the body with "
