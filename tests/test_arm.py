@@ -49,6 +49,27 @@ def test_the_torque_changes_by_at_most_its_rate_per_period(default_case):
     assert np.all(_first_torque_jump(limited, heavy) <= step + 1e-12)
     # without the limit the ramp steps the shoulder torque by more than a period's allowance
     assert np.abs(np.diff(free.tau_arm, axis=0)).max() > 2 * step
+    # the limit is per second: the arm controller called twice per period changes its torque
+    # by half as much per call
+    fast = simulate(heavy, base, target, ComputedTorqueArm(heavy, target, base),
+                    SimSettings(base_mode="free", arm_rate=2.0 / target.dt), d, duration=1.0)
+    assert np.abs(np.diff(fast.tau_arm, axis=0)).max() <= step / 2 + 1e-12
+
+
+def test_a_controller_run_twice_gives_the_same_torques(default_case):
+    """reset() forgets the torque of the last step and the policy's path: a reused controller
+    repeats a fresh one's run exactly."""
+    sc, target, base = default_case
+    robot = sc.load_robot()
+    mdp = build_mdp(robot, target, base, MdpSpec.from_spec(sc.learning))
+    policy = np.full((mdp.n_steps, mdp.n_states), 5)
+    arm = QPolicyArm(robot, mdp, policy, base)
+    runs = [simulate(robot, base, target, arm, SimSettings(base_mode="free"), duration=1.0)
+            for _ in range(2)]
+    fresh = simulate(robot, base, target, QPolicyArm(robot, mdp, policy, base),
+                     SimSettings(base_mode="free"), duration=1.0)
+    for r in runs:
+        np.testing.assert_array_equal(r.tau_arm, fresh.tau_arm)
 
 
 def test_the_smoothing_filter_passes_quadratics_and_zero_is_the_grid_ramp(default_case):
@@ -62,12 +83,24 @@ def test_the_smoothing_filter_passes_quadratics_and_zero_is_the_grid_ramp(defaul
     at = np.array([0.0, 1.0])
     np.testing.assert_allclose(arm._filter @ path, np.stack(
         [0.1 + 0.2 * at - 0.05 * at**2, -1.0 + 0.03 * at**2], axis=1), atol=1e-12)
-    raw = QPolicyArm(robot, mdp, policy, base, smoothing=0)
+    # the window: the visited points of the last 3 steps, the one of s at k and the 3 the policy
+    # leads to, against a least-squares quadratic fitted here
     k, s = 10, mdp.n_states // 2 + 7
+    rng = np.random.default_rng(1)
+    arm._past = {j: mdp.ee[j, s] + rng.normal(0.0, 0.01, 2) for j in range(k - 3, k)}
+    pts, ss = [arm._past[j] for j in range(k - 3, k)] + [mdp.ee[k, s]], s
+    for j in range(k, k + 3):
+        a = policy[j, ss] if mdp.mask[j, ss, policy[j, ss]] else 4
+        ss += mdp.offsets[a]
+        pts.append(mdp.ee[j + 1, ss])
+    pts = np.array(pts)
+    fit = [np.polyval(np.polyfit(tau, pts[:, c], 2), at) for c in (0, 1)]
+    np.testing.assert_allclose(arm.smoothed_path(k, s), np.stack(fit, axis=1), atol=1e-12)
+    raw = QPolicyArm(robot, mdp, policy, base, smoothing=0)
     a = raw._action(k, s)
     np.testing.assert_array_equal(raw.smoothed_path(k, s),
                                   np.stack([mdp.ee[k, s], mdp.ee[k + 1, s + mdp.offsets[a]]]))
-    for bad in (-1, 1.5):
+    for bad in (-1, 1.5, True):
         with pytest.raises(SimulationError, match="smoothing"):
             QPolicyArm(robot, mdp, policy, base, smoothing=bad)
     with pytest.raises(SimulationError, match="torque rate"):
@@ -87,3 +120,14 @@ def test_rl_meets_the_heavy_arm_goal_on_the_default_scenario(default_case):
     raw = replace(sc, simulation=replace(sc.simulation, rl_smoothing=0, arm_torque_rate=0.0))
     res = instability_experiment(raw, base, controllers=("rl",))
     assert not res.case("rl", "heavy", "compensated", "true").sim.completed
+
+
+def test_the_arm_defaults_are_the_scenarios():
+    from uavarm.control.arm import ARM_POLE, SMOOTHING, TORQUE_RATE
+    from uavarm.scenario import SCHEMA, SimulationSpec
+
+    keys = SCHEMA["simulation"]
+    spec = SimulationSpec()
+    for key, value in (("arm_pole", ARM_POLE), ("arm_torque_rate", TORQUE_RATE),
+                       ("rl_smoothing", SMOOTHING)):
+        assert keys[key].default == getattr(spec, key) == value, key

@@ -182,7 +182,8 @@ def test_a_solver_exception_applies_the_last_feasible_plan(default_robot):
 @pytest.mark.parametrize("kw", [dict(), dict(formulation="inverse"), dict(solver="ipopt")])
 def test_gauss_newton_hessian_reaches_the_exact_hessians_solution(default_robot, kw):
     """The Gauss-Newton Hessian changes the steps, not the optimum: the same torques (the solver
-    stops at tol 1e-8) in at most one more iteration."""
+    stops at tol 1e-8) in at most one more iteration here (horizon 8; two more were seen at
+    horizon 3 with the midpoint step)."""
     base = _base(TARGET)
     b = base.at(0.0)
     q0 = default_robot.ik(TARGET.p[0], base=(b.x, b.z, b.pitch), branch="positive")
@@ -205,13 +206,16 @@ def test_compiled_solver_equals_the_uncompiled_and_is_cached(default_robot, tmp_
     base = _base(TARGET)
     b = base.at(0.0)
     q0 = default_robot.ik(TARGET.p[0], base=(b.x, b.z, b.pitch), branch="positive")
-    out = {}
+    out, iterations = {}, {}
     small = MpcSettings(horizon=3, integrator="midpoint")  # a short compile
     for mode in ("on", "off"):
         mpc = ArmMpc(default_robot, TARGET, base, replace(small, codegen=mode))
         assert mpc.compiled == (mode == "on"), mpc.codegen_note
         out[mode] = [mpc.step(k * 0.05, q0 + 0.01 * k, np.zeros(2)) for k in range(3)]
+        iterations[mode] = mpc.stats.iterations
     np.testing.assert_allclose(out["on"], out["off"], atol=1e-7)
+    # the same iterations: the library carries the Gauss-Newton Hessian, not the exact one
+    assert iterations["on"] == iterations["off"]
     again = ArmMpc(default_robot, TARGET, base, replace(small, codegen="on"))
     assert again.compiled and again.codegen_note.startswith("loaded")
     assert len(list((tmp_path / "mpc").glob("*.so"))) == 1

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import re
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -62,8 +63,6 @@ def test_same_seed_same_plan_other_seed_other_plan(default_plan):
 def test_the_stored_default_plan_is_the_current_one(default_plan):
     """tests/data/default_plan.csv (the base of the MPC and arm tests) is what the default
     scenario plans now: rewrite it with ``BaseTrajectory.to_csv`` when the planner changes."""
-    from pathlib import Path
-
     stored = BaseTrajectory.from_csv(Path(__file__).parent / "data" / "default_plan.csv")
     for c in ("t", "x", "z", "pitch", "xd", "zd", "pitchd", "xdd", "zdd"):
         np.testing.assert_allclose(getattr(stored, c), getattr(default_plan.trajectory, c),

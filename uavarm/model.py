@@ -248,6 +248,14 @@ class AerialManipulator:
         self.mount = pts_xz[0].copy()  # [m] shoulder in the body frame (x, z)
         self.link_vectors = np.diff(pts_xz, axis=0)  # [m] (n_arm, 2) joint to next joint / EE
         self.link_lengths = np.linalg.norm(self.link_vectors, axis=1)  # [m]
+        for a in (self.mount, self.link_vectors, self.link_lengths, self.arm_axis_signs):
+            a.setflags(write=False)  # the geometry is fixed at load (the IK caches it below)
+        self._ik_consts = None
+        if self.n_arm == 2:  # the analytic IK's constants as Python floats
+            a, b = (complex(*v) for v in self.link_vectors.tolist())
+            self._ik_consts = (
+                a, b, abs(a), abs(b), math.atan2(b.imag, b.real) - math.atan2(a.imag, a.real),
+                *self.mount.tolist(), *(float(v) for v in self.arm_axis_signs))
         # planar centres of mass at q_arm = 0 relative to each arm joint, body axes [m]
         self.link_coms = np.array([
             (lambda c: [c[0], c[2]])(body_M.actInv(self.data.oMi[jid].act(
@@ -565,9 +573,13 @@ class AerialManipulator:
         if not sols:
             raise UnreachableError(f"target {np.round(p, 4).tolist()} m (body frame) is "
                                    f"unreachable: {why}")
+        if q_ref is not None:
+            ref = np.asarray(q_ref, dtype=float)
+            if ref.shape != (2,) or not (math.isfinite(ref[0]) and math.isfinite(ref[1])):
+                raise ValueError(f"q_ref must be two finite joint angles [rad], got {q_ref!r}")
         if len(sols) == 1:
             return sols[0]
-        r0, r1 = (0.0, 0.0) if q_ref is None else np.asarray(q_ref, dtype=float).tolist()
+        r0, r1 = (0.0, 0.0) if q_ref is None else ref.tolist()
         return min(sols, key=lambda s: (s[0] - r0) ** 2 + (s[1] - r1) ** 2)
 
     def _target_in_body(self, target: ArrayLike, base: ArrayLike | None) -> NDArray:
@@ -581,14 +593,7 @@ class AerialManipulator:
         if self.n_arm != 2:
             raise ModelError(f"{self.source}: analytic IK needs a 2-joint arm, this one has "
                              f"{self.n_arm}; use ik_numeric")
-        c_ = self.__dict__.get("_ik_consts")
-        if c_ is None:  # the geometry is fixed at load: its constants as Python floats, once
-            a = complex(*self.link_vectors[0].tolist())
-            b = complex(*self.link_vectors[1].tolist())
-            c_ = self._ik_consts = (
-                a, b, abs(a), abs(b), math.atan2(b.imag, b.real) - math.atan2(a.imag, a.real),
-                *self.mount.tolist(), *(float(v) for v in self.arm_axis_signs))
-        a, b, la, lb, psi0, mx, mz, s1, s2 = c_
+        a, b, la, lb, psi0, mx, mz, s1, s2 = self._ik_consts
         px, pz = p_body.tolist()
         d = complex(px - mx, pz - mz)
         r = abs(d)

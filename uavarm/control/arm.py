@@ -100,10 +100,10 @@ class _RampTracker:
         self.plan = plan
         self.period = float(period)
         self.k1, self.k2 = ramp_gains(self.period, pole)
-        self.torque_rate = float(torque_rate)
-        self._dtau = self.torque_rate * self.period  # [N m] per step (inf: no limit)
+        self.torque_rate = float(torque_rate)  # [N m/s] (inf: no limit)
         self._effort = robot.arm_effort_limit
         self._tau: NDArray | None = None  # the torque of the last step
+        self._t = 0.0  # [s] the time of the last step
         self._data = robot.model.createData()
         self._q = np.zeros(robot.nq)
         self._v = np.zeros(robot.nv)
@@ -125,12 +125,15 @@ class _RampTracker:
         a[N_BASE:] = -self.k1 * (q_arm - q_now) - self.k2 * (v_arm - w_ref)
         tau = np.clip(pin.rnea(self.robot.model, self._data, q, v, a)[N_BASE:], -self._effort,
                       self._effort)
-        if math.isfinite(self._dtau):
-            if self._tau is None:  # as if the arm had been holding still
+        if math.isfinite(self.torque_rate):
+            if self._tau is None:  # as if the arm had been holding still for a period
                 self._tau = pin.computeGeneralizedGravity(self.robot.model, self._data,
                                                           q)[N_BASE:].copy()
-            tau = self._tau + np.clip(tau - self._tau, -self._dtau, self._dtau)
-        self._tau = tau
+                self._t = t - self.period
+            # the change allowed since the last step, whatever the rate the steps come at
+            dtau = self.torque_rate * max(t - self._t, 0.0)
+            tau = self._tau + np.clip(tau - self._tau, -dtau, dtau)
+        self._tau, self._t = tau, t
         return tau.copy()
 
     def reset(self) -> None:
@@ -248,18 +251,22 @@ class QPolicyArm:
        quadratic through these ``2 smoothing + 1`` points, ``scipy.signal.savgol_coeffs``)
        evaluates it at k and k+1; the two points are mapped back to arm angles from the base the
        controller is told (extrapolated by one period for k+1), and the ramp runs between them.
-       With ``smoothing = 0`` the ramp runs between the grid points of ``s`` and ``s'``.
+       With ``smoothing = 0`` the ramp runs between the grid points of ``s`` and ``s'``, and
+       ``smoothing = 1`` does the same (a quadratic through three points passes through them).
+       A step visited more than once (the controller called faster than the MDP's period)
+       counts with its last visit; one not visited takes the point before it.
        ``torque="table"``: the MDP's tabulated torque of (k, s, a), computed for the planned base
-       and zero joint acceleration, applied as is.
+       and zero joint acceleration, applied as is (neither smoothed nor rate-limited).
 
     Why smooth: the grid moves a joint by whole bins (0.056 rad at the shoulder with the default
     51 bins), often one step and not the next, so a ramp between grid points changes its velocity
     reference by a bin per period and its torque by 1 to 3 N m: more pitch moment than the
     rotors have left with the heavy arm on board (module docstring). The smoothed path keeps
     where the policy takes the EE and spreads each bin over the periods around it; with the
-    default ``smoothing = 4`` on the default scenario (compensated base, true pose) the heavy-arm
-    run completes with 4 cm of base deviation, where the unsmoothed one loses the target at
-    0.65 s, and the nominal arm tracks closer (RMSE 12.5 mm against 23 mm).
+    defaults (``smoothing = 4`` and the torque-rate limit) on the default scenario (compensated
+    base, true pose) the heavy-arm run completes with 4 cm of base deviation, where the run with
+    neither loses the target at 0.65 s, and the nominal arm tracks closer (RMSE 12.5 mm against
+    23 mm).
 
     The default is the recomputed torque: the tabulated one ignores the joint velocity jumps
     between steps and the actual base state, so held over 50 ms it drifts (the Q-learner's own
@@ -282,7 +289,8 @@ class QPolicyArm:
     smoothing
         Half-width [control periods] of the path's smoothing window, >= 0.
     torque_rate
-        [N m/s] largest torque change per second (module docstring); ``inf``: none.
+        [N m/s] largest torque change per second (module docstring); ``inf``: none. Not
+        applied with ``torque="table"``.
     """
 
     name = "rl"
@@ -297,7 +305,8 @@ class QPolicyArm:
         if policy.shape != (mdp.n_steps, mdp.n_states):
             raise SimulationError(f"policy shape {policy.shape} does not match the MDP "
                                   f"({mdp.n_steps}, {mdp.n_states})")
-        if not (isinstance(smoothing, int | np.integer) and smoothing >= 0):
+        if isinstance(smoothing, bool) or not (isinstance(smoothing, int | np.integer)
+                                                and smoothing >= 0):
             raise SimulationError(f"smoothing must be an integer >= 0 periods, got "
                                   f"{smoothing!r}")
         self.robot = robot
@@ -316,7 +325,7 @@ class QPolicyArm:
         # rows: the smoothed path at k and at k + 1 from the window's 2h + 1 points
         self._filter = np.stack([savgol_coeffs(2 * h + 1, 2, pos=h + j, use="dot")
                                  for j in (0, 1)]) if h > 0 else None
-        self._past: list[NDArray] = []  # EE points of the grid states visited so far
+        self._past: dict[int, NDArray] = {}  # step -> EE point of the grid state visited
         self._window = np.empty((2 * h + 1 if h > 0 else 2, 2))
         self.states: list[int] = []  # grid state of every step (for inspection)
         self.actions: list[int] = []
@@ -349,13 +358,13 @@ class QPolicyArm:
         """The policy's EE path from grid state ``s`` at step ``k``, smoothed, at k and k+1
         (2, 2) [m] (class docstring; :attr:`smoothing` 0: the grid points themselves)."""
         mdp, h, K = self.mdp, self.smoothing, self.mdp.n_steps
-        w = self._window  # rows: the past h points, then k, k + 1, ..., k + h
-        past = self._past[-h:] if h > 0 else []
-        m = h - len(past)
-        w[:m] = mdp.ee[k, s]  # before the first step: s's point (the arm at rest)
-        for i, p in enumerate(past):
-            w[m + i] = p
-        w[h] = mdp.ee[k, s]
+        w = self._window  # rows: the points of steps k - h, ..., k - 1, then k, ..., k + h
+        here = mdp.ee[k, s]
+        prev = here  # before the first step: s's point (the arm at rest)
+        for i, j in enumerate(range(k - h, k)):
+            prev = self._past.get(j, prev)  # a step not visited: the point before it
+            w[i] = prev
+        w[h] = here
         for i, j in enumerate(range(k, k + max(h, 1)), start=h + 1):
             if j < K:
                 s = s + int(mdp.offsets[self._action(j, s)])
@@ -381,7 +390,7 @@ class QPolicyArm:
         if self.torque_source == "table":
             return np.asarray(mdp.torque(k, s, a), dtype=float)
         p_now, p_next = self.smoothed_path(k, s)
-        self._past.append(mdp.ee[k, s])
+        self._past[k] = mdp.ee[k, s]  # the last visit of step k counts
         T = self._T
         pose = base[:3]
         q_now = self._ramp.ik(p_now, pose, q_arm)

@@ -491,6 +491,8 @@ class ArmMpc:
         self._plan_tau: ca.DM | None = None
         self._plan_t0 = 0.0
         self.stats = MpcStats()
+        for m in (0, 1):  # the shifts of a first and a regular step, built with the set-up
+            self._solve(m)
         self.setup_s = time.perf_counter() - began
 
     def reset(self) -> None:
