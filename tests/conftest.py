@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+from planners.trajectory import BaseTrajectory
 from uavarm.model import AerialManipulator
 from uavarm.robots import find_urdf, variant_names
 
@@ -22,6 +24,13 @@ def robot(request) -> AerialManipulator:
 @pytest.fixture(scope="session")
 def default_robot() -> AerialManipulator:
     return AerialManipulator.from_urdf(find_urdf("quadrotor_2link"))
+
+
+@pytest.fixture(scope="session")
+def stored_plan() -> BaseTrajectory:
+    """The default scenario's plan as stored in tests/data/default_plan.csv (a test in
+    test_planning.py holds it equal to what the planner gives now)."""
+    return BaseTrajectory.from_csv(Path(__file__).parent / "data" / "default_plan.csv")
 
 
 def random_state(robot: AerialManipulator, rng: np.random.Generator):

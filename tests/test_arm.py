@@ -5,13 +5,10 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
-import pinocchio as pin
 import pytest
 
-from planners.trajectory import BaseTrajectory
 from uavarm.control.arm import ComputedTorqueArm, QPolicyArm
 from uavarm.control.qlearning import MdpSpec, build_mdp
 from uavarm.disturbance import Disturbance, scale_arm_mass
@@ -20,19 +17,16 @@ from uavarm.experiments import instability_experiment
 from uavarm.scenario import load_scenario
 from uavarm.sim import SimSettings, simulate
 
-DEFAULT_PLAN = Path(__file__).parent / "data" / "default_plan.csv"  # the default scenario's plan
-
 
 @pytest.fixture(scope="module")
-def default_case():
+def default_case(stored_plan):
     sc = load_scenario()
-    return sc, sc.build_target(), BaseTrajectory.from_csv(DEFAULT_PLAN)
+    return sc, sc.build_target(), stored_plan
 
 
 def _first_torque_jump(sim, robot):
     q0 = np.concatenate([sim.base[0, :3], sim.q[0, 3:]])
-    hold = pin.computeGeneralizedGravity(robot.model, robot.model.createData(), q0)[3:]
-    return np.abs(sim.tau_arm[0] - hold)
+    return np.abs(sim.tau_arm[0] - robot.gravity_forces(q0)[3:])
 
 
 def test_the_torque_changes_by_at_most_its_rate_per_period(default_case):

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import json
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -21,7 +20,6 @@ from uavarm.scenario import load_scenario
 from uavarm.sim import SimSettings, simulate
 
 TARGET = targets.polyline([[0.0, 2.4], [1.2, 2.7], [2.4, 2.4]], 10.0, 0.05)
-DEFAULT_PLAN = Path(__file__).parent / "data" / "default_plan.csv"  # the default scenario's plan
 OFF = MpcSettings(codegen="off")
 
 
@@ -104,10 +102,11 @@ RMSE_BOUND_M = {"prescribed": 0.003, "free": 0.003, "free, heavy arm": 0.003,
                 "free, gusts": 0.005, "free, noisy estimate": 0.025}
 
 
-def test_completes_every_comparison_condition_within_limits_on_the_default_plan(monkeypatch):
+def test_completes_every_comparison_condition_within_limits_on_the_default_plan(monkeypatch,
+                                                                               stored_plan):
     monkeypatch.setenv("UAVARM_MPC_CODEGEN", "off")
     sc = load_scenario()
-    rows = compare_controllers(sc, BaseTrajectory.from_csv(DEFAULT_PLAN),
+    rows = compare_controllers(sc, stored_plan,
                                controllers=("mpc", "baseline"), duration=2.0)
     robot = sc.load_robot()
     mpc = {r["condition"]: r for r in rows if r["controller"] == "mpc"}
@@ -121,9 +120,9 @@ def test_completes_every_comparison_condition_within_limits_on_the_default_plan(
         assert base[cond]["completed"] and mpc[cond]["rmse_m"] < base[cond]["rmse_m"]
 
 
-def test_free_base_needs_the_told_deviation_in_the_horizon(default_robot):
+def test_free_base_needs_the_told_deviation_in_the_horizon(default_robot, stored_plan):
     """Without the deviation (the plan as the horizon's base) the free base loses the target."""
-    base = BaseTrajectory.from_csv(DEFAULT_PLAN)
+    base = stored_plan
     target = load_scenario().build_target()
     runs = {}
     for prediction in ("deviation", "plan"):

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import re
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -60,12 +59,11 @@ def test_same_seed_same_plan_other_seed_other_plan(default_plan):
             or not np.array_equal(other.result.xz, default_plan.result.xz))
 
 
-def test_the_stored_default_plan_is_the_current_one(default_plan):
+def test_the_stored_default_plan_is_the_current_one(default_plan, stored_plan):
     """tests/data/default_plan.csv (the base of the MPC and arm tests) is what the default
     scenario plans now: rewrite it with ``BaseTrajectory.to_csv`` when the planner changes."""
-    stored = BaseTrajectory.from_csv(Path(__file__).parent / "data" / "default_plan.csv")
     for c in ("t", "x", "z", "pitch", "xd", "zd", "pitchd", "xdd", "zdd"):
-        np.testing.assert_allclose(getattr(stored, c), getattr(default_plan.trajectory, c),
+        np.testing.assert_allclose(getattr(stored_plan, c), getattr(default_plan.trajectory, c),
                                    rtol=0, atol=1e-9, err_msg=c)
 
 

@@ -248,8 +248,11 @@ class AerialManipulator:
         self.mount = pts_xz[0].copy()  # [m] shoulder in the body frame (x, z)
         self.link_vectors = np.diff(pts_xz, axis=0)  # [m] (n_arm, 2) joint to next joint / EE
         self.link_lengths = np.linalg.norm(self.link_vectors, axis=1)  # [m]
-        for a in (self.mount, self.link_vectors, self.link_lengths, self.arm_axis_signs):
+        for a in (self.mount, self.link_vectors, self.link_lengths, self.arm_axis_signs,
+                  self.arm_lower, self.arm_upper):
             a.setflags(write=False)  # the geometry is fixed at load (the IK caches it below)
+        # [rad] the joint limits as Python floats, (lower, upper) per joint, for the IK
+        self._limits = tuple(zip(self.arm_lower.tolist(), self.arm_upper.tolist(), strict=True))
         self._ik_consts = None
         if self.n_arm == 2:  # the analytic IK's constants as Python floats
             a, b = (complex(*v) for v in self.link_vectors.tolist())
@@ -619,7 +622,7 @@ class AerialManipulator:
     def _into_limits(self, q: list[float]) -> NDArray | None:
         """Shift angles [rad] by multiples of 2*pi into the limits if possible."""
         out = []
-        for qi, lo, hi in zip(q, self.arm_lower.tolist(), self.arm_upper.tolist(), strict=True):
+        for qi, (lo, hi) in zip(q, self._limits, strict=True):
             for k in (0, 1, -1, 2, -2):
                 v = qi + 2 * math.pi * k
                 if lo - 1e-12 <= v <= hi + 1e-12:

@@ -127,8 +127,7 @@ class _RampTracker:
                       self._effort)
         if math.isfinite(self.torque_rate):
             if self._tau is None:  # as if the arm had been holding still for a period
-                self._tau = pin.computeGeneralizedGravity(self.robot.model, self._data,
-                                                          q)[N_BASE:].copy()
+                self._tau = self.robot.gravity_forces(q)[N_BASE:].copy()
                 self._t = t - self.period
             # the change allowed since the last step, whatever the rate the steps come at
             dtau = self.torque_rate * max(t - self._t, 0.0)
