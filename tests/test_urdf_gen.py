@@ -80,11 +80,26 @@ def test_cli_urdf_below_and_bad_values(tmp_path, capsys):
     r = AerialManipulator.from_urdf(out)
     assert not r.explicit_base and r.mount[1] < 0 and r.ee_in_body([0.0, 0.0])[1] < 0
     capsys.readouterr()
-    assert main(["urdf", str(tmp_path / "x.urdf"), "--link-lengths", "0.5"]) == 2
-    assert "link_masses has 2 entries" in capsys.readouterr().err
+    assert main(["urdf", str(tmp_path / "x.urdf"), "--link-lengths", "0.5", "0.4",
+                 "--link-masses", "0.3"]) == 2
+    assert "link_masses has 1 entries, link_lengths has 2" in capsys.readouterr().err
     assert main(["urdf", str(tmp_path / "nodir" / "x.urdf")]) == 2
     assert "no such folder" in capsys.readouterr().err
     assert not (tmp_path / "x.urdf").exists()
+
+
+def test_cli_urdf_other_number_of_links(tmp_path):
+    """Per-joint values the user did not give follow the number of links given."""
+    out = tmp_path / "arm3.urdf"
+    assert main(["urdf", str(out), "--link-lengths", "0.4", "0.3", "0.25",
+                 "--link-masses", "0.25", "0.2", "0.1"]) == 0
+    r = AerialManipulator.from_urdf(out)
+    assert r.n_arm == 3 and r.nq == 6
+    assert r.link_lengths == pytest.approx([0.4, 0.3, 0.25])
+    assert r.arm_effort_limit.tolist() == [6.0, 3.0, 3.0]  # the elbow's, repeated
+    assert r.reach_annulus()[1] == pytest.approx(0.95)
+    assert main(["urdf", str(tmp_path / "one.urdf"), "--link-lengths", "0.5"]) == 0
+    assert AerialManipulator.from_urdf(tmp_path / "one.urdf").n_arm == 1
 
 
 def test_cli_info_json(capsys):

@@ -71,6 +71,8 @@ def cmd_urdf(args: argparse.Namespace) -> int:
         raise UavarmError(f"--from {args.base!r}: not a shipped variant "
                           f"({', '.join(VARIANTS)})")
     params = VARIANTS[args.base]
+    if args.link_lengths is not None:  # other per-joint values follow the number of links
+        params = params.with_links(len(args.link_lengths))
     changes: dict[str, Any] = {}
     for key in _VARIANT_FLAGS:
         val = getattr(args, key)

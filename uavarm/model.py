@@ -512,7 +512,7 @@ class AerialManipulator:
         grids = np.meshgrid(*[np.linspace(lo, hi, 41) for lo, hi in
                               zip(self.arm_lower[1:], self.arm_upper[1:], strict=True)],
                             indexing="ij")
-        q = np.stack([np.zeros_like(grids[0])] + grids, axis=-1).reshape(-1, self.n_arm)
+        q = np.stack([np.zeros_like(grids[0]), *grids], axis=-1).reshape(-1, self.n_arm)
         r = np.linalg.norm(self.ee_in_body_batch(q) - self.mount, axis=-1)
         return float(r.min()), float(self.link_lengths.sum())
 

@@ -80,6 +80,20 @@ class VariantParameters:
             raise ModelError(f"variant parameters: mount_offset must be finite, "
                              f"got {self.mount_offset}")
 
+    def with_links(self, n: int) -> VariantParameters:
+        """The same variant with ``n`` arm joints: per-joint tuples cut to ``n`` entries, or
+        extended by repeating their last entry (what ``uavarm urdf --link-lengths`` with another
+        number of links starts from)."""
+        if n < 1:
+            raise ModelError(f"variant parameters: an arm needs at least one link, got {n}")
+
+        def fit(v: tuple[float, ...]) -> tuple[float, ...]:
+            return v[:n] + (v[-1],) * max(0, n - len(v))
+
+        keys = ("link_lengths", "link_masses", "joint_lower", "joint_upper", "effort_limits",
+                "velocity_limits")
+        return replace(self, **{k: fit(getattr(self, k)) for k in keys})
+
     @property
     def scaled_link_masses(self) -> tuple[float, ...]:
         """Arm link masses after ``mass_scale`` [kg]."""
@@ -184,6 +198,13 @@ VARIANTS: dict[str, VariantParameters] = {
         description="arm hanging below the body, axes along -y, body as root link (no base "
                     "joints), as in published aerial-manipulator URDFs",
         mount_offset=-0.1, arm_up=False, axis_sign=-1, base_joints=False),
+    "quadrotor_3link": replace(
+        DEFAULT, name="quadrotor_3link",
+        description="3-link arm on top: the default's reach (0.9 m) and arm mass (0.5 kg) over "
+                    "three links",
+        link_lengths=(0.4, 0.3, 0.2), link_masses=(0.25, 0.15, 0.1),
+        joint_lower=(-1.4, -2.6, -2.6), joint_upper=(1.4, 2.6, 2.6),
+        effort_limits=(6.0, 3.0, 1.5), velocity_limits=(5.0, 5.0, 5.0)),
 }
 """The variants shipped in ``urdf/``, by name."""
 
