@@ -13,11 +13,19 @@ from uavarm.model import AerialManipulator
 from uavarm.robots import find_urdf, variant_names
 
 VARIANTS = variant_names()
+TWO_JOINT_VARIANTS = [v for v in VARIANTS
+                      if AerialManipulator.from_urdf(find_urdf(v)).n_arm == 2]
 
 
 @pytest.fixture(scope="session", params=VARIANTS)
 def robot(request) -> AerialManipulator:
     """Every shipped variant in turn."""
+    return AerialManipulator.from_urdf(find_urdf(request.param))
+
+
+@pytest.fixture(scope="session", params=TWO_JOINT_VARIANTS)
+def robot2(request) -> AerialManipulator:
+    """Every shipped variant with a 2-joint arm in turn (closed forms, analytic IK)."""
     return AerialManipulator.from_urdf(find_urdf(request.param))
 
 

@@ -48,14 +48,14 @@ def _acrobot_M_and_g(p, pitch, q1, q2):
     return np.array([[M11, M12], [M12, M22]]), np.array([g1, g2])
 
 
-def test_arm_mass_matrix_and_gravity_match_acrobot_closed_form(robot):
-    p = _acrobot_params(robot.source)
+def test_arm_mass_matrix_and_gravity_match_acrobot_closed_form(robot2):
+    p = _acrobot_params(robot2.source)
     rng = np.random.default_rng(10)
     for _ in range(50):
-        q, _, _ = random_state(robot, rng)
+        q, _, _ = random_state(robot2, rng)
         M_cf, g_cf = _acrobot_M_and_g(p, q[2], q[3], q[4])
-        np.testing.assert_allclose(robot.mass_matrix(q)[3:, 3:], M_cf, rtol=0, atol=1e-9)
-        np.testing.assert_allclose(robot.gravity_forces(q)[3:], g_cf, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(robot2.mass_matrix(q)[3:, 3:], M_cf, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(robot2.gravity_forces(q)[3:], g_cf, rtol=0, atol=1e-9)
 
 
 def test_aba_after_rnea_and_mass_matrix_identities(robot):
@@ -167,16 +167,16 @@ def test_body_newton_euler_balance(robot):
                                    atol=1e-9)
 
 
-def test_mass_properties(robot):
-    p = _acrobot_params(robot.source)
-    assert robot.arm_mass == pytest.approx(p["m1"] + p["m2"], abs=1e-12)
-    assert robot.total_mass == pytest.approx(robot.body_mass + p["m1"] + p["m2"], abs=1e-12)
-    q = robot.configuration((0.5, 2.0, 0.0), (0.0, 0.0))
-    c = robot.center_of_mass(q)
+def test_mass_properties(robot2):
+    p = _acrobot_params(robot2.source)
+    assert robot2.arm_mass == pytest.approx(p["m1"] + p["m2"], abs=1e-12)
+    assert robot2.total_mass == pytest.approx(robot2.body_mass + p["m1"] + p["m2"], abs=1e-12)
+    q = robot2.configuration((0.5, 2.0, 0.0), (0.0, 0.0))
+    c = robot2.center_of_mass(q)
     # arm straight along its mount direction: COM on the body's vertical line
     assert c[0] == pytest.approx(0.5, abs=1e-12)
-    zs = robot.mount[1] + p["d"] * np.array([p["lc1"], p["l1"] + p["lc2"]])
-    expected_z = 2.0 + (p["m1"] * zs[0] + p["m2"] * zs[1]) / robot.total_mass
+    zs = robot2.mount[1] + p["d"] * np.array([p["lc1"], p["l1"] + p["lc2"]])
+    expected_z = 2.0 + (p["m1"] * zs[0] + p["m2"] * zs[1]) / robot2.total_mass
     assert c[1] == pytest.approx(expected_z, abs=1e-12)
 
 

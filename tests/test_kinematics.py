@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 from conftest import random_state
 
-from uavarm.errors import ModelError, UnreachableError
+from uavarm.errors import UnreachableError
 from uavarm.model import AerialManipulator
+from uavarm.robots import find_urdf
 from uavarm.urdf_gen import DEFAULT, VariantParameters, to_urdf
 
 
@@ -34,22 +35,22 @@ def test_ee_jacobian_matches_finite_differences(robot):
         np.testing.assert_allclose(robot.ee_jacobian(q) @ v, fd, atol=1e-7)
 
 
-def test_ik_round_trip_both_branches(robot):
+def test_ik_round_trip_both_branches(robot2):
     """FK(IK(p)) = p for random reachable points, world frame, every solution in the limits."""
     rng = np.random.default_rng(3)
     n_two = 0
     for _ in range(200):
-        q, _, _ = random_state(robot, rng)
+        q, _, _ = random_state(robot2, rng)
         base, q_arm = q[:3], q[3:]
-        target = robot.ee_position(q)
-        sols = robot.ik_solutions(target, base=base)
+        target = robot2.ee_position(q)
+        sols = robot2.ik_solutions(target, base=base)
         assert any(np.allclose(s, q_arm, atol=1e-9) for s in sols)
         n_two += len(sols) == 2
         for s in sols:
-            assert robot.within_limits(s)
-            np.testing.assert_allclose(robot.ee_position(robot.configuration(base, s)), target,
+            assert robot2.within_limits(s)
+            np.testing.assert_allclose(robot2.ee_position(robot2.configuration(base, s)), target,
                                        atol=1e-9)
-        nearest = robot.ik(target, base=base, q_ref=q_arm)
+        nearest = robot2.ik(target, base=base, q_ref=q_arm)
         np.testing.assert_allclose(nearest, q_arm, atol=1e-9)
     assert n_two > 20  # both elbow branches really occur
 
@@ -64,15 +65,15 @@ def test_ik_branches_have_elbow_signs(default_robot):
         np.testing.assert_allclose(r.ee_in_body(s), target, atol=1e-12)
 
 
-def test_analytic_and_numeric_ik_agree(robot):
+def test_analytic_and_numeric_ik_agree(robot2):
     rng = np.random.default_rng(4)
     for _ in range(30):
-        q_arm = rng.uniform(robot.arm_lower, robot.arm_upper)
-        target = robot.ee_in_body(q_arm)
-        num = robot.ik_numeric(target, q0=q_arm + rng.normal(scale=0.2, size=2), rng=rng)
-        assert robot.within_limits(num)
-        np.testing.assert_allclose(robot.ee_in_body(num), target, atol=1e-9)
-        assert any(np.allclose(num, s, atol=1e-6) for s in robot.ik_solutions(target))
+        q_arm = rng.uniform(robot2.arm_lower, robot2.arm_upper)
+        target = robot2.ee_in_body(q_arm)
+        num = robot2.ik_numeric(target, q0=q_arm + rng.normal(scale=0.2, size=2), rng=rng)
+        assert robot2.within_limits(num)
+        np.testing.assert_allclose(robot2.ee_in_body(num), target, atol=1e-9)
+        assert any(np.allclose(num, s, atol=1e-6) for s in robot2.ik_solutions(target))
 
 
 def test_unreachable_targets_raise(default_robot):
@@ -88,16 +89,16 @@ def test_unreachable_targets_raise(default_robot):
     assert r.ik_solutions(behind) == []
 
 
-def test_reach_annulus_is_exact_for_two_links(robot):
-    l1, l2 = robot.link_lengths
-    r_min, r_max = robot.reach_annulus()
+def test_reach_annulus_is_exact_for_two_links(robot2):
+    l1, l2 = robot2.link_lengths
+    r_min, r_max = robot2.reach_annulus()
     assert r_max == pytest.approx(l1 + l2, abs=1e-12)
-    elbow = max(abs(robot.arm_lower[1]), abs(robot.arm_upper[1]))
+    elbow = max(abs(robot2.arm_lower[1]), abs(robot2.arm_upper[1]))
     assert r_min == pytest.approx(math.sqrt(l1**2 + l2**2 + 2 * l1 * l2 * math.cos(elbow)),
                                   abs=1e-12)
     rng = np.random.default_rng(5)
-    qs = rng.uniform(robot.arm_lower, robot.arm_upper, size=(5000, 2))
-    d = np.linalg.norm(robot.ee_in_body_batch(qs) - robot.mount, axis=1)
+    qs = rng.uniform(robot2.arm_lower, robot2.arm_upper, size=(5000, 2))
+    d = np.linalg.norm(robot2.ee_in_body_batch(qs) - robot2.mount, axis=1)
     assert d.min() >= r_min - 1e-12 and d.max() <= r_max + 1e-12
 
 
@@ -114,8 +115,8 @@ def test_three_link_arm_numeric_ik_and_no_analytic():
         q = r.ik_numeric(target, rng=rng)
         assert r.within_limits(q)
         np.testing.assert_allclose(r.ee_in_body(q), target, atol=1e-9)
-    with pytest.raises(ModelError, match="2-joint"):
-        r.ik(target)
+    with pytest.raises(ValueError, match="branch is for 2-joint arms"):
+        r.ik(target, branch="positive")
 
 
 def test_hanging_arm_same_model_with_and_without_base_joints():
@@ -136,3 +137,38 @@ def test_hanging_arm_same_model_with_and_without_base_joints():
                                    atol=1e-9)
     # the arm hangs: at q = 0 the EE is below the body
     assert b.ee_in_body(np.zeros(2))[1] == pytest.approx(-1.0)
+
+
+def test_redundant_ik_is_continuous_and_nearest_the_reference():
+    """Three joints: along a smooth EE path the IK seeded with the last solution moves in small
+    steps (no branch flip), and each solution is a local minimum of the distance to q_ref on
+    the set of configurations that reach the target."""
+    r = AerialManipulator.from_urdf(find_urdf("quadrotor_3link"))
+    s = np.linspace(0.0, 1.0, 201)
+    path = r.mount + np.column_stack((-0.4 + 0.8 * s, 0.55 + 0.1 * np.sin(np.pi * s)))
+    q = r.ik(path[0])
+    for p in path[1:]:
+        q_new = r.ik(p, q_ref=q)
+        np.testing.assert_allclose(r.ee_in_body(q_new), p, atol=1e-9)
+        assert r.within_limits(q_new)
+        assert np.max(np.abs(q_new - q)) < 0.05  # [rad] per 4 mm of EE motion
+        q = q_new
+    # local optimality: moving along the self-motion manifold (the Jacobian's null space)
+    # away from the solution does not bring it nearer q_ref
+    ref = np.array([0.2, 0.9, -0.4])
+    sol = r.ik(path[100], q_ref=ref)
+    J = r.arm_jacobian_in_body(sol)
+    null = np.linalg.svd(J)[2][-1]
+    d0 = np.linalg.norm(sol - ref)
+    for h in (-1e-3, 1e-3):
+        moved = r.ik(path[100], q_ref=sol + h * null)  # a nearby point of the manifold
+        assert np.linalg.norm(moved - ref) >= d0 - 1e-9
+
+
+def test_one_joint_arm_ik():
+    r = AerialManipulator.from_xml(to_urdf(DEFAULT.with_links(1)))
+    assert r.reach_annulus() == (0.5, 0.5)
+    q = np.array([0.7])
+    np.testing.assert_allclose(r.ik(r.ee_in_body(q)), q, atol=1e-9)
+    with pytest.raises(UnreachableError, match="outside the arm"):
+        r.ik(r.mount + np.array([0.0, 0.3]))

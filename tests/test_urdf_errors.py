@@ -54,9 +54,11 @@ CASES = {
                      '<child link="link2"/>\n    <axis xyz="1 0 0"/>'),
         r"arm joint 'elbow' rotates about"),
     "zero mass": (GOOD.replace('<mass value="0.2"/>', '<mass value="0"/>'),
-                  r"link 'link2' has mass '0'"),
+                  r"link 'link2' has mass 0 but a non-zero inertia"),
+    "negative mass": (GOOD.replace('<mass value="0.2"/>', '<mass value="-0.2"/>'),
+                      r"link 'link2' has mass '-0.2'; it must be >= 0"),
     "negative inertia": (GOOD.replace('iyy="0.02"', 'iyy="-0.02"'),
-                         r"link 'body' has an inertia that is not positive definite"),
+                         r"link 'body' has an inertia that is not positive semi-definite"),
     "continuous arm joint": (
         GOOD.replace('<joint name="elbow" type="revolute">',
                      '<joint name="elbow" type="continuous">'),
@@ -70,7 +72,7 @@ CASES = {
     "two roots": (GOOD.replace("</robot>", '<link name="stray"/></robot>'), r"one root link"),
     "massless arm link": (
         re.sub(r'(<link name="link2">).*?(</link>)', r"\1\2", GOOD, flags=re.S),
-        r"arm joint 'elbow' has no mass"),
+        r"arm joint 'elbow' moves no mass"),
     "bad uav element": (GOOD.replace('rotor_arm="0.2"', 'rotor_arm="-1"'), r"<uav> rotor_arm"),
 }
 

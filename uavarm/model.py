@@ -25,6 +25,7 @@ import contextlib
 import math
 import os
 import tempfile
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -38,7 +39,8 @@ from uavarm.urdf_tree import UrdfTree, parse_urdf
 
 GRAVITY = 9.81  # [m/s^2] magnitude, along -z
 N_BASE = 3  # base coordinates x, z, pitch
-_AXIS_TOL = 1e-9
+AXIS_TOLERANCE = 1e-3  # [rad] an arm axis this close to ±y (after the frames' rotations) is ±y
+_BASE_AXIS_TOL = 1e-9
 _LWA = pin.LOCAL_WORLD_ALIGNED
 
 
@@ -146,14 +148,18 @@ class AerialManipulator:
     """
 
     def __init__(self, tree: UrdfTree, xml: str, ee_frame: str | None = None,
-                 thrust: ThrustParameters | None = None) -> None:
+                 thrust: ThrustParameters | None = None,
+                 lock: Mapping[str, float] | None = None) -> None:
         src = tree.source
         self.source = src
         self.name = tree.name
+        lock = dict(lock or {})
         body, base_names = self._find_base(tree)
+        self._check_lock(tree, lock, base_names)
+        self.locked = tuple(sorted(lock.items()))  # (joint name, angle [rad]) held fixed
         self.body_link = body
         self.explicit_base = bool(base_names)
-        ee_link, arm = self._find_arm(tree, body, ee_frame)
+        ee_link, arm = self._find_arm(tree, body, ee_frame, set(lock))
         self.ee_frame = ee_link
 
         with _captured_stderr() as err:
@@ -175,6 +181,8 @@ class AerialManipulator:
             lines = [ln for ln in lines if not ln.startswith("at line")]
             detail = lines[0].removeprefix("Error:").strip() if lines else exc_text
             raise ModelError(f"{src}: Pinocchio cannot load it: {detail}")
+        if lock:
+            model = self._reduce(model, lock)
         model.gravity.linear = np.array([0.0, 0.0, -GRAVITY])
         self.model = model
         self.data = model.createData()
@@ -205,17 +213,10 @@ class AerialManipulator:
         cols = jb[:, :3].copy()
         cols[3:, :2] = 0.0  # only the angular part of the pitch column matters
         cols[:3, 2] = 0.0
-        if not np.allclose(cols, expected, atol=1e-9):
+        if not np.allclose(cols, expected, atol=_BASE_AXIS_TOL):
             raise ModelError(f"{src}: the base joints must be prismatic along world x, prismatic "
                              f"along world z and revolute about world y, in that order")
-        signs = []
-        for jid, j in zip(self.arm_joint_ids, arm, strict=True):
-            w = pin.getJointJacobian(model, self.data, jid, _LWA)[3:, N_BASE + len(signs)]
-            if abs(abs(w[1]) - 1.0) > _AXIS_TOL or abs(w[0]) > _AXIS_TOL or abs(w[2]) > _AXIS_TOL:
-                raise ModelError(f"{src}: arm joint '{j.name}' rotates about "
-                                 f"{np.round(w, 6).tolist()} in the world; arm axes must lie "
-                                 f"along ±y (a planar arm)")
-            signs.append(1 if w[1] > 0 else -1)
+        signs, self.axis_projection = self._planarise(arm)  # [rad] the largest deviation
         self.arm_axis_signs = np.array(signs, dtype=float)
 
         self.arm_joints = tuple(
@@ -229,10 +230,12 @@ class AerialManipulator:
             if aj.effort <= 0.0:
                 raise ModelError(f"{src}: arm joint '{aj.name}' has effort limit {aj.effort}; "
                                  f"it must be > 0 N m")
-        for aj in self.arm_joints:  # a massless moving body makes the mass matrix singular
-            if not aj.link_mass > 0.0:
-                raise ModelError(f"{src}: the link moved by arm joint '{aj.name}' has no mass; "
-                                 f"give it an <inertial>")
+        # a joint that moves no mass makes the mass matrix singular (massless frames beyond the
+        # last mass, a gripper or an EE, are fine: they are folded into the link they hang on)
+        for k, aj in enumerate(self.arm_joints):
+            if not sum(j.link_mass for j in self.arm_joints[k:]) > 0.0:
+                raise ModelError(f"{src}: arm joint '{aj.name}' moves no mass; give its link "
+                                 f"an <inertial>")
         if not model.inertias[self.base_joint_id].mass > 0.0:
             raise ModelError(f"{src}: the body '{body}' has no mass; give it an <inertial>")
         self.arm_lower = np.array([j.lower for j in self.arm_joints])  # [rad]
@@ -254,6 +257,7 @@ class AerialManipulator:
         # [rad] the joint limits as Python floats, (lower, upper) per joint, for the IK
         self._limits = tuple(zip(self.arm_lower.tolist(), self.arm_upper.tolist(), strict=True))
         self._ik_consts = None
+        self._annulus: tuple[float, float] | None = None  # reach_annulus, computed once
         if self.n_arm == 2:  # the analytic IK's constants as Python floats
             a, b = (complex(*v) for v in self.link_vectors.tolist())
             self._ik_consts = (
@@ -288,10 +292,85 @@ class AerialManipulator:
         self._qbuf = pin.neutral(model)  # scratch configuration with the base at the origin
         self._abuf = np.zeros(self.nv)  # scratch acceleration for arm_forward_dynamics
 
+    def _planarise(self, arm: list) -> tuple[list[int], float]:
+        """Check every arm axis against ±y in the world (at the neutral configuration) and turn
+        the ones within :data:`AXIS_TOLERANCE` exactly onto ±y.
+
+        The turn is the smallest rotation that takes the axis onto ±y, applied to the joint's
+        placement in its parent (so the frames below turn with it, about the joint's origin).
+        Returns the axis signs and the largest angle turned away [rad].
+        """
+        model, data, src = self.model, self.data, self.source
+        signs, largest = [], 0.0
+        for k, (jid, j) in enumerate(zip(self.arm_joint_ids, arm, strict=True)):
+            pin.computeJointJacobians(model, data, pin.neutral(model))
+            w = pin.getJointJacobian(model, data, jid, _LWA)[3:, N_BASE + k].copy()
+            sign = 1.0 if w[1] >= 0.0 else -1.0
+            dev = math.atan2(math.hypot(w[0], w[2]), abs(w[1]))  # [rad] angle to ±y
+            if dev > AXIS_TOLERANCE:
+                raise ModelError(
+                    f"{src}: arm joint '{j.name}' rotates about {np.round(w, 4).tolist()} in "
+                    f"the world, {dev:.3g} rad off ±y; a planar arm needs axes along ±y: lock "
+                    f"it with `lock = {{ {j.name} = 0.0 }}` in the scenario or "
+                    f"`--lock {j.name}=0`")
+            if dev > 0.0:
+                y = np.array([0.0, sign, 0.0])
+                fix = pin.exp3(np.cross(w, y) / np.linalg.norm(np.cross(w, y)) * dev)
+                parent = data.oMi[model.parents[jid]].rotation
+                placement = model.jointPlacements[jid]
+                placement.rotation = parent.T @ fix @ parent @ placement.rotation
+                model.jointPlacements[jid] = placement
+                largest = max(largest, dev)
+            signs.append(int(sign))
+        pin.computeJointJacobians(model, data, pin.neutral(model))
+        pin.updateFramePlacements(model, data)
+        return signs, largest
+
+    @staticmethod
+    def _check_lock(tree: UrdfTree, lock: dict[str, float], base_names: list[str]) -> None:
+        """Refuse a lock that names no movable joint, a base joint, or a bad angle."""
+        src = tree.source
+        for name, angle in lock.items():
+            j = tree.joints.get(name)
+            movable = [n for n, jj in tree.joints.items()
+                       if jj.kind != "fixed" and n not in base_names]
+            if j is None or j.kind == "fixed":
+                raise ModelError(f"{src}: lock names joint '{name}', which is not a movable "
+                                 f"joint of the arm; movable joints: {', '.join(movable)}")
+            if name in base_names:
+                raise ModelError(f"{src}: lock names base joint '{name}'; only arm joints can "
+                                 f"be locked")
+            if j.kind not in ("revolute", "continuous"):
+                raise ModelError(f"{src}: lock names {j.kind} joint '{name}'; uavarm locks "
+                                 f"revolute and continuous joints")
+            if isinstance(angle, bool) or not isinstance(angle, int | float) \
+                    or not math.isfinite(angle):
+                raise ModelError(f"{src}: lock {name} = {angle!r}: the angle must be a finite "
+                                 f"number of radians")
+            if j.kind == "revolute" and not j.lower - 1e-12 <= angle <= j.upper + 1e-12:
+                raise ModelError(f"{src}: lock {name} = {angle:g} rad is outside the joint's "
+                                 f"limits [{j.lower:g}, {j.upper:g}] rad")
+
+    @staticmethod
+    def _reduce(model: pin.Model, lock: dict[str, float]) -> pin.Model:
+        """Pinocchio's ``buildReducedModel``: the locked joints fixed at their angles [rad]."""
+        q = pin.neutral(model)
+        ids = []
+        for name, angle in lock.items():
+            jid = model.getJointId(name)
+            jm = model.joints[jid]
+            if jm.nq == 2:  # continuous: (cos, sin)
+                q[jm.idx_q:jm.idx_q + 2] = (math.cos(angle), math.sin(angle))
+            else:
+                q[jm.idx_q] = angle
+            ids.append(jid)
+        return pin.buildReducedModel(model, sorted(ids), q)
+
     # ------------------------------------------------------------------ construction
     @classmethod
     def from_urdf(cls, path: str | os.PathLike[str], ee_frame: str | None = None,
-                  thrust: ThrustParameters | None = None) -> AerialManipulator:
+                  thrust: ThrustParameters | None = None,
+                  lock: Mapping[str, float] | None = None) -> AerialManipulator:
         """Load a URDF file. See the class docstring for what is accepted and raised."""
         p = Path(path)
         try:
@@ -302,14 +381,15 @@ class AerialManipulator:
             raise ModelError(f"{p}: is a folder, not a URDF file") from None
         except (OSError, UnicodeDecodeError) as exc:
             raise ModelError(f"{p}: cannot be read ({exc})") from None
-        return cls(parse_urdf(text, str(p)), text, ee_frame, thrust)
+        return cls(parse_urdf(text, str(p)), text, ee_frame, thrust, lock)
 
     @classmethod
     def from_xml(cls, xml: str, ee_frame: str | None = None,
                  thrust: ThrustParameters | None = None,
-                 source: str = "<string>") -> AerialManipulator:
+                 source: str = "<string>",
+                 lock: Mapping[str, float] | None = None) -> AerialManipulator:
         """Build from URDF text; ``source`` names it in messages."""
-        return cls(parse_urdf(xml, source), xml, ee_frame, thrust)
+        return cls(parse_urdf(xml, source), xml, ee_frame, thrust, lock)
 
     @staticmethod
     def _find_base(tree: UrdfTree) -> tuple[str, list[str]]:
@@ -353,7 +433,8 @@ class AerialManipulator:
         return link, [j.name for j in movable]
 
     @staticmethod
-    def _find_arm(tree: UrdfTree, body: str, ee_frame: str | None) -> tuple[str, list]:
+    def _find_arm(tree: UrdfTree, body: str, ee_frame: str | None,
+                  locked: set[str] = frozenset()) -> tuple[str, list]:
         src = tree.source
         if ee_frame is not None and ee_frame not in tree.links:
             names = [n for n in tree.links if n not in ("world",)]
@@ -368,7 +449,7 @@ class AerialManipulator:
                 if tree.child_joints(link):
                     continue  # not a leaf
                 path = tree.path_from_root(link)
-                n = sum(j.kind != "fixed" for j in path)
+                n = sum(j.kind != "fixed" and j.name not in locked for j in path)
                 if n > best_n:
                     best, best_n = link, n
             if best is None:
@@ -380,7 +461,7 @@ class AerialManipulator:
         start = next(i for i, j in enumerate(path) if j.parent == body)
         arm = []
         for j in path[start:]:
-            if j.kind == "fixed":
+            if j.kind == "fixed" or j.name in locked:
                 continue
             if j.kind != "revolute":
                 raise ModelError(f"{src}: arm joint '{j.name}' is {j.kind}; arm joints must be "
@@ -392,9 +473,11 @@ class AerialManipulator:
         arm_names = {j.name for j in arm}
         base_names = {j.name for j in tree.path_from_root(body)}
         for j in tree.joints.values():
-            if j.kind != "fixed" and j.name not in arm_names and j.name not in base_names:
+            if j.kind != "fixed" and j.name not in arm_names | base_names | locked:
                 raise ModelError(f"{src}: joint '{j.name}' ({j.kind}) is neither a base joint "
-                                 f"nor on the arm chain to '{ee_frame}'; uavarm models one arm")
+                                 f"nor on the arm chain to '{ee_frame}' (the arm branches); "
+                                 f"uavarm models one arm: lock it with "
+                                 f"`lock = {{ {j.name} = 0.0 }}` or `--lock {j.name}=0`")
         return ee_frame, arm
 
     # ------------------------------------------------------------------ configurations
@@ -490,6 +573,11 @@ class AerialManipulator:
         Exact for two joints (the elbow limits decide r_min); for more joints r_max is the sum of
         the link lengths and r_min the smallest distance over a dense grid of the joint ranges.
         """
+        if self._annulus is None:
+            self._annulus = self._reach_annulus()
+        return self._annulus
+
+    def _reach_annulus(self) -> tuple[float, float]:
         if self.n_arm == 1:
             r = float(self.link_lengths[0])
             return r, r
@@ -509,7 +597,8 @@ class AerialManipulator:
             la, lb = self.link_lengths
             r = np.sqrt(np.maximum(la**2 + lb**2 + 2 * la * lb * np.cos(np.array(cands)), 0.0))
             return float(r.min()), float(r.max())
-        grids = np.meshgrid(*[np.linspace(lo, hi, 41) for lo, hi in
+        per_joint = max(5, int(round(2e5 ** (1.0 / (self.n_arm - 1)))))  # about 2e5 samples
+        grids = np.meshgrid(*[np.linspace(lo, hi, per_joint) for lo, hi in
                               zip(self.arm_lower[1:], self.arm_upper[1:], strict=True)],
                             indexing="ij")
         q = np.stack([np.zeros_like(grids[0]), *grids], axis=-1).reshape(-1, self.n_arm)
@@ -542,7 +631,16 @@ class AerialManipulator:
 
     def ik(self, target: ArrayLike, base: ArrayLike | None = None, branch: str | None = None,
            q_ref: ArrayLike | None = None) -> NDArray[np.float64]:
-        """Analytic inverse kinematics of a 2-joint arm.
+        """Inverse kinematics of the arm, for any number of joints.
+
+        Two joints: the analytic solution (of ``branch``, else the one nearest ``q_ref``).
+        One or three and more joints: the redundancy is resolved by **the configuration
+        nearest ``q_ref``** (Euclidean in joint space) among those that put the EE on the target
+        inside the joint limits: Newton steps on the EE error with the rest of each step pulling
+        toward ``q_ref`` in the Jacobian's null space (a local minimum of the joint-space
+        distance; :meth:`_ik_nearest`). Along a trajectory,
+        pass the previous sample's solution as ``q_ref``: the solution then moves continuously
+        and never flips branch between samples.
 
         Parameters
         ----------
@@ -550,23 +648,35 @@ class AerialManipulator:
             EE target (x, z) [m], in the world if ``base`` (x [m], z [m], pitch [rad]) is given,
             else in the body frame.
         branch
-            ``"positive"`` or ``"negative"``: the sign of the elbow angle; ``None`` picks the
-            solution nearest ``q_ref`` (default: zeros).
+            Two joints only: ``"positive"`` or ``"negative"``, the sign of the elbow angle;
+            ``None`` picks the solution nearest ``q_ref``.
+        q_ref
+            (n_arm,) [rad] the reference posture (default: zeros, the straight arm, clipped into
+            the limits).
 
         Returns
         -------
-        ndarray (2,)
-            Shoulder and elbow angles [rad], inside the joint limits.
+        ndarray (n_arm,)
+            Joint angles [rad], inside the joint limits.
 
         Raises
         ------
         UnreachableError
-            When the target is outside the reach annulus, or no solution (of the branch asked
-            for) respects the joint limits; the message says which.
+            When the target is outside the reach, or no solution (of the branch asked for)
+            respects the joint limits; the message says which.
         """
         if branch not in (None, "positive", "negative"):
             raise ValueError(f"branch must be 'positive', 'negative' or None, got {branch!r}")
         p = self._target_in_body(target, base)
+        if q_ref is not None:
+            ref = np.asarray(q_ref, dtype=float)
+            if ref.shape != (self.n_arm,) or not all(math.isfinite(v) for v in ref.tolist()):
+                raise ValueError(f"q_ref must be {self.n_arm} finite joint angles [rad], "
+                                 f"got {q_ref!r}")
+        if self.n_arm != 2:
+            if branch is not None:
+                raise ValueError(f"branch is for 2-joint arms; this one has {self.n_arm} joints")
+            return self._ik_nearest(p, None if q_ref is None else ref)
         sols, why = self._ik2(p)
         if branch is not None:
             sign = 1.0 if branch == "positive" else -1.0
@@ -576,14 +686,79 @@ class AerialManipulator:
         if not sols:
             raise UnreachableError(f"target {np.round(p, 4).tolist()} m (body frame) is "
                                    f"unreachable: {why}")
-        if q_ref is not None:
-            ref = np.asarray(q_ref, dtype=float)
-            if ref.shape != (2,) or not (math.isfinite(ref[0]) and math.isfinite(ref[1])):
-                raise ValueError(f"q_ref must be two finite joint angles [rad], got {q_ref!r}")
         if len(sols) == 1:
             return sols[0]
         r0, r1 = (0.0, 0.0) if q_ref is None else ref.tolist()
         return min(sols, key=lambda s: (s[0] - r0) ** 2 + (s[1] - r1) ** 2)
+
+    def _planar_fk(self, q: NDArray) -> tuple[NDArray, NDArray]:
+        """Body-frame EE (2,) [m] and its Jacobian (2, n_arm) from the planar geometry read
+        from the model at load (a test holds both to Pinocchio's)."""
+        phi = np.cumsum(q * self.arm_axis_signs)
+        c, s = np.cos(phi), np.sin(phi)
+        lx, lz = self.link_vectors[:, 0], self.link_vectors[:, 1]
+        seg = np.stack((c * lx + s * lz, -s * lx + c * lz), axis=1)  # (n, 2) rotated links
+        tail = np.cumsum(seg[::-1], axis=0)[::-1]  # joint k to the EE
+        # d/dphi of a rotation about +y of (x, z) is (z, -x); phi_k moves links k..n
+        jac = np.stack((tail[:, 1], -tail[:, 0])) * self.arm_axis_signs
+        return self.mount + tail[0], jac
+
+    def _ik_iterate(self, p: NDArray, q: NDArray, ref: NDArray | None, iters: int) -> NDArray:
+        """Up to ``iters`` clipped Newton steps on the EE error; with ``ref``, each step also
+        moves toward ``ref`` in the null space of the Jacobian of the joints not held at a
+        limit. Stops when a step changes no angle by more than 1e-12 rad."""
+        lo, hi = self.arm_lower, self.arm_upper
+        eye_n = np.eye(self.n_arm)
+        for _ in range(iters):
+            ee, jac = self._planar_fk(q)
+            e = p - ee
+            g = jac.T @ e  # joints pushed against a limit are held there this step
+            free = ~(((q <= lo + 1e-12) & (g < 0)) | ((q >= hi - 1e-12) & (g > 0)))
+            J = jac * free
+            JJt = J @ J.T
+            det = JJt[0, 0] * JJt[1, 1] - JJt[0, 1] ** 2
+            Jp = J.T @ np.linalg.inv(JJt + (0.0 if det > 1e-10 else 1e-4) * np.eye(2))
+            step = Jp @ e
+            if ref is not None:
+                step += (eye_n - Jp @ J) @ ((ref - q) * free)
+            q_new = np.clip(q + step, lo, hi)
+            if float(np.max(np.abs(q_new - q))) < 1e-12:
+                return q_new
+            q = q_new
+        return q
+
+    def _ik_nearest(self, p: NDArray, q_ref: NDArray | None, *, tol: float = 1e-10,
+                    max_iter: int = 100) -> NDArray[np.float64]:
+        """The arm angles nearest ``q_ref`` that put the EE at body-frame ``p`` (see :meth:`ik`).
+
+        Each iteration takes the minimum-norm step that removes the EE error (damped near
+        singular postures) plus the projection of ``q_ref - q`` onto the Jacobian's null space,
+        then clips to the joint limits; a joint held at a limit leaves the step to the others.
+        Starts from ``q_ref`` (continuity), then mid-range and the limit box's corners' halves.
+        """
+        lo, hi = self.arm_lower, self.arm_upper
+        n = self.n_arm
+        ref = np.clip(np.zeros(n) if q_ref is None else q_ref, lo, hi)
+        starts = [ref, 0.5 * (lo + hi), 0.75 * lo + 0.25 * hi, 0.25 * lo + 0.75 * hi]
+        best_err = math.inf
+        for q in starts:
+            q = self._ik_iterate(p, q.copy(), ref, max_iter)  # toward the target and q_ref
+            q = self._ik_iterate(p, q, None, 20)  # Newton steps only: polish the EE error
+            err = float(np.hypot(*(p - self._planar_fk(q)[0])))
+            if err < tol:
+                return q
+            best_err = min(best_err, err)
+        r_min, r_max = self.reach_annulus()
+        d = float(np.hypot(*(p - self.mount)))
+        if not r_min - 1e-9 <= d <= r_max + 1e-9:
+            why = (f"it is {d:.4f} m from the shoulder, outside the arm's "
+                   f"[{r_min:.4f}, {r_max:.4f}] m")
+        else:
+            why = (f"inside the joint limits [{self.arm_lower.round(3).tolist()}, "
+                   f"{self.arm_upper.round(3).tolist()}] rad the EE gets no nearer than "
+                   f"{best_err:.3g} m")
+        raise UnreachableError(f"target {np.round(p, 4).tolist()} m (body frame) is unreachable: "
+                               f"{why}")
 
     def _target_in_body(self, target: ArrayLike, base: ArrayLike | None) -> NDArray:
         p = np.asarray(target, dtype=float)
@@ -766,6 +941,8 @@ class AerialManipulator:
                  "axis": "+y" if j.axis_sign > 0 else "-y", "link_mass_kg": j.link_mass}
                 for j in self.arm_joints
             ],
+            "locked_joints": [{"name": n, "angle_rad": a} for n, a in self.locked],
+            "axis_projection_rad": self.axis_projection,
             "ee_frame": self.ee_frame,
             "mount_offset_m": self.mount.tolist(),
             "link_lengths_m": self.link_lengths.tolist(),

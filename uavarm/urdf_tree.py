@@ -8,6 +8,7 @@ and the element for anything uavarm cannot model.
 
 from __future__ import annotations
 
+import functools
 import math
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
@@ -18,6 +19,8 @@ from numpy.typing import NDArray
 from uavarm.errors import ModelError
 
 JOINT_TYPES = ("revolute", "continuous", "prismatic", "fixed", "floating", "planar")
+MAX_LINKS = 1000  # links (and joints) a URDF may have: published aerial manipulators have < 50
+_PSD_TOL = 1e-12  # relative tolerance of the smallest principal moment (rounding of a point mass)
 
 
 @dataclass(frozen=True)
@@ -67,32 +70,45 @@ class UrdfTree:
     root: str
     uav: UavElement
 
+    @functools.cached_property
+    def _children(self) -> dict[str, list[str]]:
+        """Joint names by parent link, in file order."""
+        out: dict[str, list[str]] = {}
+        for j in self.joints.values():
+            out.setdefault(j.parent, []).append(j.name)
+        return out
+
+    @functools.cached_property
+    def _parents(self) -> dict[str, str]:
+        """The joint name above each child link."""
+        return {j.child: j.name for j in self.joints.values()}
+
     def child_joints(self, link: str) -> list[UrdfJoint]:
         """Joints whose parent is ``link``, in file order."""
-        return [j for j in self.joints.values() if j.parent == link]
+        return [self.joints[n] for n in self._children.get(link, ())]
 
     def parent_joint(self, link: str) -> UrdfJoint | None:
         """The joint whose child is ``link`` (None for the root)."""
-        for j in self.joints.values():
-            if j.child == link:
-                return j
-        return None
+        name = self._parents.get(link)
+        return None if name is None else self.joints[name]
 
     def path_from_root(self, link: str) -> list[UrdfJoint]:
         """Joints from the root down to ``link``, root first."""
         path = []
-        j = self.parent_joint(link)
-        while j is not None:
+        while link in self._parents:
+            j = self.joints[self._parents[link]]
             path.append(j)
-            j = self.parent_joint(j.parent)
+            link = j.parent
         return path[::-1]
 
     def descendants(self, link: str) -> list[str]:
-        """Every link below ``link`` (depth first, file order)."""
-        out = []
-        for j in self.child_joints(link):
-            out.append(j.child)
-            out.extend(self.descendants(j.child))
+        """Every link below ``link``, depth first in file order (iterative: any depth)."""
+        out: list[str] = []
+        stack = [j.child for j in reversed(self.child_joints(link))]
+        while stack:
+            c = stack.pop()
+            out.append(c)
+            stack.extend(j.child for j in reversed(self.child_joints(c)))
         return out
 
 
@@ -139,9 +155,8 @@ def _inertial(link: ET.Element, name: str, source: str) -> UrdfInertial | None:
     if mass_el is None:
         raise ModelError(f"{source}: {what} has an <inertial> without <mass>")
     mass = _float_attr(mass_el, "value", f"{what} <mass>", source)
-    if mass is None or mass <= 0.0:
-        raise ModelError(f"{source}: {what} has mass {mass_el.get('value')!r}; it must be > 0 "
-                         f"(drop the <inertial> of a massless link)")
+    if mass is None or mass < 0.0:
+        raise ModelError(f"{source}: {what} has mass {mass_el.get('value')!r}; it must be >= 0")
     origin = el.find("origin")
     com = _floats(origin.get("xyz") if origin is not None else None, 3, f"{what} inertial xyz",
                   source)
@@ -158,9 +173,15 @@ def _inertial(link: ET.Element, name: str, source: str) -> UrdfInertial | None:
     inertia = np.array([[vals["ixx"], vals["ixy"], vals["ixz"]],
                         [vals["ixy"], vals["iyy"], vals["iyz"]],
                         [vals["ixz"], vals["iyz"], vals["izz"]]])
+    if mass == 0.0:  # a massless frame (gripper, EE): zero inertia too, then as if no <inertial>
+        if np.any(inertia != 0.0):
+            raise ModelError(f"{source}: {what} has mass 0 but a non-zero inertia "
+                             f"(ixx={vals['ixx']}, iyy={vals['iyy']}, izz={vals['izz']}); a "
+                             f"massless link has a zero inertia")
+        return None
     eig = np.linalg.eigvalsh(inertia)
-    if eig[0] <= 0.0:
-        raise ModelError(f"{source}: {what} has an inertia that is not positive definite "
+    if eig[0] < -_PSD_TOL * max(float(eig[2]), 1e-300):
+        raise ModelError(f"{source}: {what} has an inertia that is not positive semi-definite "
                          f"(ixx={vals['ixx']}, iyy={vals['iyy']}, izz={vals['izz']}, smallest "
                          f"principal moment {eig[0]:.3g} kg m^2)")
     if eig[2] > eig[0] + eig[1] + 1e-12 * max(eig[2], 1.0):
@@ -253,6 +274,9 @@ def parse_urdf(text: str, source: str = "<string>") -> UrdfTree:
         links[name] = _inertial(el, name, source)
     if not links:
         raise ModelError(f"{source}: the robot has no <link>")
+    if len(links) > MAX_LINKS or len(root_el.findall("joint")) > MAX_LINKS:
+        raise ModelError(f"{source}: {len(links)} links and {len(root_el.findall('joint'))} "
+                         f"joints; uavarm reads at most {MAX_LINKS} of each")
     joints: dict[str, UrdfJoint] = {}
     parents: dict[str, str] = {}
     for el in root_el.findall("joint"):
@@ -273,13 +297,15 @@ def parse_urdf(text: str, source: str = "<string>") -> UrdfTree:
         raise ModelError(f"{source}: a URDF tree has one root link; found {len(roots)} "
                          f"({', '.join(roots) or 'a loop'})")
     # every link must hang from the root (no loops)
+    children: dict[str, list[str]] = {}
+    for j in joints.values():
+        children.setdefault(j.parent, []).append(j.name)
     seen, stack = {roots[0]}, [roots[0]]
     while stack:
-        link = stack.pop()
-        for j in joints.values():
-            if j.parent == link and j.child not in seen:
-                seen.add(j.child)
-                stack.append(j.child)
+        for name in children.get(stack.pop(), ()):
+            if joints[name].child not in seen:
+                seen.add(joints[name].child)
+                stack.append(joints[name].child)
     if len(seen) != len(links):
         loose = sorted(set(links) - seen)
         raise ModelError(f"{source}: links {', '.join(loose)} are not connected to the root "
