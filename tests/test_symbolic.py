@@ -1,4 +1,11 @@
-"""The CasADi twin equals Pinocchio to 1e-9 on random states of every URDF variant."""
+"""The CasADi twin equals Pinocchio to 1e-9, one test case per robot.
+
+:class:`TwinOracle` holds the checks; each robot is a subclass of one line that says how to
+build it: every shipped URDF by name, and arms of 1, 4 and 5 joints written by
+:mod:`uavarm.urdf_gen`. A shipped variant without its subclass fails
+:func:`test_every_shipped_variant_has_a_twin_case`.
+"""
+# ruff: noqa: E701  (one line per robot below)
 
 from __future__ import annotations
 
@@ -7,26 +14,112 @@ import pytest
 from conftest import random_state
 
 from uavarm.control.symbolic import PlanarArmModel, SymbolicDynamics, evaluate
-from uavarm.model import AerialManipulator
+from uavarm.model import N_BASE, AerialManipulator
+from uavarm.robots import find_urdf, variant_names
 from uavarm.urdf_gen import VariantParameters, to_urdf
 
+ATOL = 1e-9  # [SI] forces, accelerations, mass-matrix entries
+EE_ATOL = 1e-12  # [m]
+N_STATES = 25
 
-def test_symbolic_dynamics_equal_pinocchio(robot):
-    sym = SymbolicDynamics.from_robot(robot)
-    rng = np.random.default_rng(30)
-    for _ in range(25):
-        q, v, a = random_state(robot, rng)
-        tau = rng.normal(size=robot.nv) * 3
-        np.testing.assert_allclose(evaluate(sym.mass_matrix, q), robot.mass_matrix(q), atol=1e-9)
-        np.testing.assert_allclose(evaluate(sym.bias, q, v), robot.bias_forces(q, v), atol=1e-9)
-        np.testing.assert_allclose(evaluate(sym.gravity, q), robot.gravity_forces(q), atol=1e-9)
-        np.testing.assert_allclose(evaluate(sym.ee, q), robot.ee_position(q), atol=1e-12)
-        np.testing.assert_allclose(evaluate(sym.forward, q, v, tau),
-                                   robot.forward_dynamics(q, v, tau), atol=1e-9)
-        np.testing.assert_allclose(evaluate(sym.inverse, q, v, a),
-                                   robot.inverse_dynamics(q, v, a), atol=1e-9)
-        np.testing.assert_allclose(evaluate(sym.arm_forward, q, v, a[:3], tau[3:]),
-                                   robot.arm_forward_dynamics(q, v, a[:3], tau[3:]), atol=1e-9)
+
+class TwinOracle:
+    """The checks of one robot; a subclass says which robot (:meth:`make_robot`) and nothing
+    else. ``n_arm`` is the number of arm joints the robot must have (a guard against a case
+    that builds the wrong arm)."""
+
+    n_arm: int
+
+    @classmethod
+    def make_robot(cls) -> AerialManipulator:
+        raise NotImplementedError
+
+    @pytest.fixture(scope="class")
+    @classmethod
+    def twin(cls):
+        robot = cls.make_robot()
+        assert robot.n_arm == cls.n_arm
+        sym = SymbolicDynamics.from_robot(robot)
+        rng = np.random.default_rng(30 + robot.n_arm)  # explicit: the same states every run
+        states = []
+        for _ in range(N_STATES):
+            q, v, a = random_state(robot, rng)
+            states.append((q, v, a, rng.normal(size=robot.nv) * 3.0))
+        return robot, sym, states
+
+    def test_arm_is_the_twins(self, twin):
+        robot, sym, _ = twin
+        assert sym.n_arm == robot.n_arm
+        assert len(PlanarArmModel.from_robot(robot).links) == robot.n_arm
+
+    def test_mass_matrix(self, twin):
+        robot, sym, states = twin
+        for q, _, _, _ in states:
+            np.testing.assert_allclose(evaluate(sym.mass_matrix, q), robot.mass_matrix(q),
+                                       atol=ATOL)
+
+    def test_bias_and_gravity_forces(self, twin):
+        robot, sym, states = twin
+        for q, v, _, _ in states:
+            np.testing.assert_allclose(evaluate(sym.bias, q, v), robot.bias_forces(q, v),
+                                       atol=ATOL)
+            np.testing.assert_allclose(evaluate(sym.gravity, q), robot.gravity_forces(q),
+                                       atol=ATOL)
+
+    def test_forward_and_inverse_dynamics(self, twin):
+        robot, sym, states = twin
+        for q, v, a, tau in states:
+            np.testing.assert_allclose(evaluate(sym.forward, q, v, tau),
+                                       robot.forward_dynamics(q, v, tau), atol=ATOL)
+            np.testing.assert_allclose(evaluate(sym.inverse, q, v, a),
+                                       robot.inverse_dynamics(q, v, a), atol=ATOL)
+
+    def test_arm_forward_dynamics_on_a_prescribed_base(self, twin):
+        robot, sym, states = twin
+        for q, v, a, tau in states:
+            np.testing.assert_allclose(
+                evaluate(sym.arm_forward, q, v, a[:N_BASE], tau[N_BASE:]),
+                robot.arm_forward_dynamics(q, v, a[:N_BASE], tau[N_BASE:]), atol=ATOL)
+
+    def test_ee_position(self, twin):
+        robot, sym, states = twin
+        for q, _, _, _ in states:
+            np.testing.assert_allclose(evaluate(sym.ee, q), robot.ee_position(q), atol=EE_ATOL)
+
+
+class Shipped(TwinOracle):
+    """A variant of ``urdf/`` by name."""
+
+    variant: str
+
+    @classmethod
+    def make_robot(cls) -> AerialManipulator:
+        return AerialManipulator.from_urdf(find_urdf(cls.variant))
+
+
+class Generated(TwinOracle):
+    """The default variant's parameters with ``n_arm`` joints (the last joint's values
+    repeated), written by :func:`uavarm.urdf_gen.to_urdf`."""
+
+    @classmethod
+    def make_robot(cls) -> AerialManipulator:
+        return AerialManipulator.from_xml(to_urdf(VariantParameters().with_links(cls.n_arm)))
+
+
+# one line per robot
+class TestQuadrotor2link(Shipped): variant, n_arm = "quadrotor_2link", 2
+class TestQuadrotor2linkHeavy(Shipped): variant, n_arm = "quadrotor_2link_heavy", 2
+class TestQuadrotor2linkLong(Shipped): variant, n_arm = "quadrotor_2link_long", 2
+class TestQuadrotor2linkBelow(Shipped): variant, n_arm = "quadrotor_2link_below", 2
+class TestQuadrotor3link(Shipped): variant, n_arm = "quadrotor_3link", 3
+class TestGenerated1Joint(Generated): n_arm = 1
+class TestGenerated4Joints(Generated): n_arm = 4
+class TestGenerated5Joints(Generated): n_arm = 5
+
+
+def test_every_shipped_variant_has_a_twin_case():
+    covered = {c.variant for c in Shipped.__subclasses__()}
+    assert covered == set(variant_names())
 
 
 def test_three_links_and_rotated_placements():
