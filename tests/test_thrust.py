@@ -3,14 +3,23 @@
 from __future__ import annotations
 
 import numpy as np
+import pinocchio as pin
 import pytest
 from scipy.optimize import minimize
 
 from planners.trajectory import BaseTrajectory, VehicleLimits
 from uavarm.control.plan_table import PlanTable
-from uavarm.control.thrust import AllocatorWeights, BaseController, ThrustAllocator
+from uavarm.control.thrust import (
+    AllocatorWeights,
+    BaseController,
+    ThrustAllocator,
+    _arm_terms,
+    _arm_terms_2,
+)
 from uavarm.errors import SimulationError
+from uavarm.model import AerialManipulator
 from uavarm.robots import load_robot
+from uavarm.urdf_gen import VariantParameters, to_urdf
 
 
 def test_reachable_wrench_is_reproduced_and_bounds_hold():
@@ -72,25 +81,80 @@ def test_compiled_solver_path_gives_the_wrappers_results():
     assert fast.iterations == slow.iterations and fast.failures == slow.failures == 0
 
 
-@pytest.mark.parametrize("variant", ["quadrotor_2link", "quadrotor_2link_below"])
+def _robot(spec):
+    """A shipped variant by name, or the default's parameters with ``spec`` arm joints."""
+    if isinstance(spec, int):
+        return AerialManipulator.from_xml(to_urdf(VariantParameters().with_links(spec)))
+    return load_robot(spec)
+
+
+def _hover_controller(robot):
+    traj = BaseTrajectory.from_waypoints([0, 1], [[0, 1], [0, 1]],
+                                         VehicleLimits(2, 30, 0.6, 1), check=False)
+    return BaseController(robot, PlanTable.sample(traj, 0.0, 1.0, 200.0), "compensated")
+
+
+@pytest.mark.parametrize("variant", ["quadrotor_2link", "quadrotor_2link_below",
+                                     "quadrotor_3link", 1, 4, 5])
 def test_compensated_wrench_gives_the_desired_base_acceleration(variant):
     """Applied with the arm's torque, the compensated controller's wrench makes Pinocchio's ABA
     accelerate the base exactly as desired: (ax, az) from the position loop, the pitch
-    acceleration from the attitude loop."""
-    import pinocchio as pin
-
-    robot = load_robot(variant)
-    traj = BaseTrajectory.from_waypoints([0, 1], [[0, 1], [0, 1]],
-                                         VehicleLimits(2, 30, 0.6, 1), check=False)
-    c = BaseController(robot, PlanTable.sample(traj, 0.0, 1.0, 200.0), "compensated")
+    acceleration from the attitude loop; for arms of 1 to 5 joints (2: the scalar path, the
+    others the general one)."""
+    robot = _robot(variant)
+    n = robot.n_arm
+    c = _hover_controller(robot)
     data = robot.model.createData()
     rng = np.random.default_rng(3)
     for _ in range(10):
         base = np.array([0.0, 1.0, 0.0, 0.0, 0.0, 0.0]) + rng.uniform(-0.2, 0.2, 6)
-        qa, va = rng.uniform(-1, 1, 2), rng.uniform(-1, 1, 2)
-        tau = rng.uniform(-1, 1, 2)
+        qa, va = rng.uniform(-1, 1, n), rng.uniform(-1, 1, n)
+        tau = rng.uniform(-1, 1, n)
         ax, az = rng.uniform(-2, 2, 2)
         w = c._full_body_wrench(base, qa, va, tau, ax, az, c._rows[0])
         a = pin.aba(robot.model, data, np.concatenate((base[:3], qa)),
                     np.concatenate((base[3:], va)), np.concatenate((w, tau)))
         np.testing.assert_allclose(a[:3], (ax, az, c._pitch_acc), atol=1e-9)
+
+
+@pytest.mark.parametrize("variant", ["quadrotor_2link", "quadrotor_2link_below",
+                                     "quadrotor_2link_heavy"])
+def test_general_arm_terms_equal_the_scalar_path_on_two_joints(variant):
+    """The general (any number of joints) path of the compensated wrench gives the 2-joint
+    scalar path's wrench and pitch column to rounding, on random states and torques."""
+    robot = load_robot(variant)
+    data = robot.model.createData()
+    rng = np.random.default_rng(11)
+    for _ in range(50):
+        q = np.concatenate((rng.uniform([-1, 0.5, -0.5], [1, 2.0, 0.5]),
+                            rng.uniform(robot.arm_lower, robot.arm_upper)))
+        v = rng.normal(size=robot.nv)
+        a = np.concatenate((rng.normal(size=2), np.zeros(robot.nv - 2)))
+        h0 = pin.rnea(robot.model, data, q, v, a)
+        M = pin.crba(robot.model, data, q)
+        tau = rng.uniform(-3, 3, 2)
+        w_s, col_s = _arm_terms_2(M, h0, tau)
+        w_g, col_g = _arm_terms(M, h0, tau)
+        np.testing.assert_allclose(w_g, w_s, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(col_g, col_s, rtol=1e-12, atol=1e-12)
+    # only the upper triangle counts (CRBA's contract): a zeroed lower triangle changes nothing
+    np.testing.assert_array_equal(_arm_terms(np.triu(M), h0, tau), _arm_terms(M, h0, tau))
+
+
+def test_compensated_controller_of_two_joints_takes_the_scalar_path(monkeypatch):
+    """The 2-joint arm keeps its scalar arithmetic (bitwise the results it had); any other
+    number of joints takes the general path."""
+    from uavarm.control import thrust
+
+    calls = []
+    for name in ("_arm_terms", "_arm_terms_2"):
+        real = getattr(thrust, name)
+        monkeypatch.setattr(thrust, name, lambda *a, real=real, name=name:
+                            calls.append(name) or real(*a))
+    for variant, expected in (("quadrotor_2link", "_arm_terms_2"),
+                              ("quadrotor_3link", "_arm_terms")):
+        robot = load_robot(variant)
+        c = _hover_controller(robot)
+        n = robot.n_arm
+        c.step(0.0, np.array([0, 1, 0, 0, 0, 0.0]), np.zeros(n), np.zeros(n), np.zeros(n))
+        assert calls[-1] == expected

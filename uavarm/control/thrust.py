@@ -318,26 +318,7 @@ class BaseController:
         # forward-dynamics acceleration under tau_arm (RNEA is affine in the acceleration)
         h0 = pin.rnea(r.model, self._data, q, v, a)
         M = pin.crba(r.model, self._data, q)
-        if r.n_arm == 2:  # scalar arithmetic: 2 x 2 solves by Cramer's rule, no array temporaries
-            (m00, m01, m02, m03, m04), (_, m11, m12, m13, m14), (_, _, m22, m23, m24), \
-                (_, _, _, m33, m34), (_, _, _, _, m44) = M.tolist()  # upper triangle (CRBA)
-            h = h0.tolist()
-            r0, r1 = float(tau_arm[0]) - h[3], float(tau_arm[1]) - h[4]
-            det = m33 * m44 - m34 * m34
-            a0, a1 = (m44 * r0 - m34 * r1) / det, (m33 * r1 - m34 * r0) / det
-            x0, x1 = (m44 * m23 - m34 * m24) / det, (m33 * m24 - m34 * m23) / det
-            w0 = (h[0] + m03 * a0 + m04 * a1, h[1] + m13 * a0 + m14 * a1,
-                  h[2] + m23 * a0 + m24 * a1)
-            col = (m02 - m03 * x0 - m04 * x1, m12 - m13 * x0 - m14 * x1,
-                   m22 - m23 * x0 - m24 * x1)
-        else:
-            M = np.triu(M) + np.triu(M, 1).T
-            Maa = M[N_BASE:, N_BASE:]
-            acc = np.linalg.solve(Maa, tau_arm - h0[N_BASE:])
-            x = np.linalg.solve(Maa, M[N_BASE:, 2])
-            Mba = M[:N_BASE, N_BASE:]
-            w0 = tuple((h0[:N_BASE] + Mba @ acc).tolist())
-            col = tuple((M[:N_BASE, 2] - Mba @ x).tolist())
+        w0, col = (_arm_terms_2 if r.n_arm == 2 else _arm_terms)(M, h0, tau_arm)
         pitch_des = min(self._tilt, max(-self._tilt, math.atan2(w0[0], w0[1])))
         pa = (row[8] + self._kpa * (pitch_des - float(base[2]))
               + self._kda * (row[5] - float(base[5])))
@@ -347,3 +328,43 @@ class BaseController:
         self.last_arm_wrench = np.array((body[0] - w[0], body[1] - w[1], body[2] - w[2]))
         return w
 
+
+def _arm_terms(M: NDArray[np.float64], h0: NDArray[np.float64], tau_arm: NDArray[np.float64]
+               ) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """The base wrench (Fx [N], Fz [N], My [N m]) at zero pitch acceleration and its
+    derivative with respect to the pitch acceleration, for an arm of any number of joints.
+
+    ``M`` is the mass matrix (nv, nv) (only its upper triangle is read, as CRBA fills it),
+    ``h0`` the RNEA (nv,) of the state with the base's desired translation acceleration and
+    the arm's acceleration zero, ``tau_arm`` the arm's torque (n_arm,) [N m]. The arm then
+    accelerates by ``M_aa^-1 (tau_arm - h0_a)``, which adds ``M_ba`` times it to the base
+    rows; a pitch acceleration ``pa`` moves the arm by ``-M_aa^-1 M_a2 pa`` under the held
+    torque, so the wrench changes by ``(M_b2 - M_ba M_aa^-1 M_a2) pa``.
+    """
+    M = np.triu(M) + np.triu(M, 1).T
+    Maa = M[N_BASE:, N_BASE:]
+    Mba = M[:N_BASE, N_BASE:]
+    acc = np.linalg.solve(Maa, np.asarray(tau_arm, dtype=float) - h0[N_BASE:])
+    x = np.linalg.solve(Maa, M[N_BASE:, 2])
+    w0 = h0[:N_BASE] + Mba @ acc
+    col = M[:N_BASE, 2] - Mba @ x
+    return (float(w0[0]), float(w0[1]), float(w0[2])), (float(col[0]), float(col[1]),
+                                                        float(col[2]))
+
+
+def _arm_terms_2(M: NDArray[np.float64], h0: NDArray[np.float64], tau_arm: NDArray[np.float64]
+                 ) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """:func:`_arm_terms` of a 2-joint arm on Python floats: the 2 x 2 solves by Cramer's
+    rule, without array temporaries (a test holds it equal to the general path)."""
+    (m00, m01, m02, m03, m04), (_, m11, m12, m13, m14), (_, _, m22, m23, m24), \
+        (_, _, _, m33, m34), (_, _, _, _, m44) = M.tolist()  # upper triangle (CRBA)
+    h = h0.tolist()
+    r0, r1 = float(tau_arm[0]) - h[3], float(tau_arm[1]) - h[4]
+    det = m33 * m44 - m34 * m34
+    a0, a1 = (m44 * r0 - m34 * r1) / det, (m33 * r1 - m34 * r0) / det
+    x0, x1 = (m44 * m23 - m34 * m24) / det, (m33 * m24 - m34 * m23) / det
+    w0 = (h[0] + m03 * a0 + m04 * a1, h[1] + m13 * a0 + m14 * a1,
+          h[2] + m23 * a0 + m24 * a1)
+    col = (m02 - m03 * x0 - m04 * x1, m12 - m13 * x0 - m14 * x1,
+           m22 - m23 * x0 - m24 * x1)
+    return w0, col
