@@ -26,6 +26,12 @@ def _print_summary(s: dict[str, Any]) -> None:
     print(f"  nq = {s['nq']}, nv = {s['nv']}; base: {s['base']['joints']}, "
           f"body link '{s['base']['body_link']}'")
     print(f"  EE frame '{s['ee_frame']}'; mount (x, z) = {s['mount_offset_m']} m in the body frame")
+    if s["locked_joints"]:
+        print("  locked: " + ", ".join(f"{j['name']} at {j['angle_rad']:g} rad"
+                                       for j in s["locked_joints"]))
+    if s["axis_projection_rad"] > 0.0:
+        print(f"  arm axes turned onto ±y by up to {s['axis_projection_rad']:.3g} rad "
+              f"(rounded angles in the file)")
     print("  arm joints:")
     for j in s["arm_joints"]:
         print(f"    {j['name']:<10} [{j['lower_rad']:+.3f}, {j['upper_rad']:+.3f}] rad  "
@@ -42,10 +48,54 @@ def _print_summary(s: dict[str, Any]) -> None:
           f"{100 * t['hover_thrust_fraction']:.0f} % of full thrust")
 
 
+def _lock_pair(text: str) -> tuple[str, float]:
+    """``NAME=ANGLE`` [rad] of ``--lock``."""
+    name, sep, angle = text.partition("=")
+    try:
+        value = float(angle)
+    except ValueError:
+        value = None
+    if not sep or not name or value is None:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected NAME=ANGLE, a joint name and an "
+                                         f"angle in radians (e.g. wrist_roll=0)")
+    return name, value
+
+
+def _robot_arguments(p: argparse.ArgumentParser, urdf: bool = True) -> None:
+    """``--urdf`` and ``--lock``: the robot of a verb, over the scenario's ``robot``/``lock``."""
+    if urdf:
+        p.add_argument("--urdf", metavar="FILE",
+                       help="robot: a URDF file or a shipped variant's name, in place of the "
+                            "scenario's robot")
+    p.add_argument("--lock", action="append", type=_lock_pair, default=None,
+                   metavar="NAME=ANGLE",
+                   help="hold arm joint NAME fixed at ANGLE [rad] (repeatable), over the "
+                        "scenario's lock table; e.g. a 5-joint arm's wrist roll and yaw")
+
+
+def _scenario(args: argparse.Namespace):
+    """The scenario named by ``args.scenario``, with ``--urdf`` and ``--lock`` applied."""
+    from uavarm.scenario import load_scenario
+
+    scenario = load_scenario(args.scenario)
+    changes: dict[str, Any] = {}
+    if getattr(args, "urdf", None):
+        from uavarm.robots import find_urdf, urdf_dir
+
+        path = find_urdf(args.urdf)  # a shipped variant keeps its name, a file its full path
+        shipped = path.parent == urdf_dir() and path.stem == args.urdf
+        changes["robot"] = args.urdf if shipped else str(path.resolve())
+        changes["lock"] = ()  # the scenario's locks belong to the scenario's robot
+    if getattr(args, "lock", None):
+        merged = dict(changes.get("lock", scenario.lock)) | dict(args.lock)
+        changes["lock"] = tuple(sorted(merged.items()))
+    return replace(scenario, **changes) if changes else scenario
+
+
 def cmd_info(args: argparse.Namespace) -> int:
     from uavarm.robots import load_robot
 
-    robot = load_robot(args.urdf, ee_frame=args.ee_frame)
+    robot = load_robot(args.urdf, ee_frame=args.ee_frame, lock=dict(args.lock or ()))
     summary = robot.summary()
     if args.json:
         print(json.dumps(summary, indent=2))
@@ -106,9 +156,8 @@ def cmd_urdf(args: argparse.Namespace) -> int:
 
 def cmd_report(args: argparse.Namespace) -> int:
     from uavarm.report import ReportOptions, write_report
-    from uavarm.scenario import load_scenario
 
-    scenario = load_scenario(args.scenario)
+    scenario = _scenario(args)
     out = Path(args.out) if args.out else Path("docs") / "reports" / scenario.name
     result = write_report(scenario, out, ReportOptions(full=args.full, quick=args.quick),
                           say=lambda line: _say(args, line))
@@ -160,9 +209,8 @@ def cmd_plan(args: argparse.Namespace) -> int:
         write_plan,
     )
     from uavarm.planning import plan_scenario
-    from uavarm.scenario import load_scenario
 
-    scenario = load_scenario(args.scenario)
+    scenario = _scenario(args)
     out = check_output_dir(args.out if args.out else Path("runs") / scenario.name / "plan")
     _say(args, f"planning {scenario.name} ...")
     began = time.perf_counter()
@@ -187,9 +235,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
 
 def _learning_inputs(args: argparse.Namespace):
     """Scenario, robot, target, base trajectory (``--base`` CSV, else the scenario's plan)."""
-    from uavarm.scenario import load_scenario
-
-    scenario = load_scenario(args.scenario)
+    scenario = _scenario(args)
     robot = scenario.load_robot()
     target = scenario.build_target()
     if args.base:
@@ -308,9 +354,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 def _track_inputs(args: argparse.Namespace):
     """Scenario (with CLI overrides), robot, base trajectory and where it came from."""
     from uavarm.experiments import load_base_trajectory
-    from uavarm.scenario import load_scenario
 
-    scenario = load_scenario(args.scenario)
+    scenario = _scenario(args)
     dist = scenario.disturbance
     changes = {}
     if args.arm_mass_scale is not None:
@@ -422,6 +467,7 @@ def _track_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--episodes", type=int, metavar="N", help="Q-learning episodes for rl")
     p.add_argument("--json", action="store_true", help="print the figures as JSON")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    _robot_arguments(p)
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
@@ -431,6 +477,8 @@ def cmd_compare(args: argparse.Namespace) -> int:
     from uavarm.scenario import load_scenario
 
     scenario = load_scenario(args.scenario)
+    if args.lock:  # held on every robot compared
+        scenario = replace(scenario, lock=tuple(sorted(dict(args.lock).items())))
     if args.seeds < 1 or args.workers < 1:
         raise UavarmError(f"--seeds and --workers must be >= 1, got {args.seeds}, "
                           f"{args.workers}")
@@ -482,6 +530,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="shortened runs that show the report's form (tests), not its figures")
     r.add_argument("--json", action="store_true", help="print metrics.json on stdout")
     r.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    _robot_arguments(r)
     r.set_defaults(func=cmd_report)
 
     sc = sub.add_parser("scenarios", help="list the embedded scenarios",
@@ -508,6 +557,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="compass heading of the local +x axis [deg from north] (default 0)")
     pl.add_argument("--json", action="store_true", help="print the figures as JSON")
     pl.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    _robot_arguments(pl)
     pl.set_defaults(func=cmd_plan)
 
     tr = sub.add_parser(
@@ -540,6 +590,7 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--force", action="store_true", help="start over over an old checkpoint")
     tr.add_argument("--json", action="store_true", help="print the figures as JSON")
     tr.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    _robot_arguments(tr)
     tr.set_defaults(func=cmd_train)
 
     sw = sub.add_parser(
@@ -559,6 +610,7 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--base", metavar="CSV", help="base trajectory CSV instead of planning one")
     sw.add_argument("--json", action="store_true", help="print the rows as JSON")
     sw.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    _robot_arguments(sw)
     sw.set_defaults(func=cmd_sweep)
 
     tk = sub.add_parser(
@@ -611,6 +663,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="1500 episodes and 3 s runs: the table's form, not its figures")
     cp.add_argument("--json", action="store_true", help="print the rows as JSON")
     cp.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    _robot_arguments(cp, urdf=False)
     cp.set_defaults(func=cmd_compare)
 
     i = sub.add_parser("info", help="summarise a URDF variant: joints, limits, masses, reach",
@@ -620,6 +673,7 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("urdf", help="shipped variant name or path to a .urdf file")
     i.add_argument("--ee-frame", help="EE frame name when the URDF has no 'ee' link")
     i.add_argument("--json", action="store_true", help="print the summary as JSON")
+    _robot_arguments(i, urdf=False)
     i.set_defaults(func=cmd_info)
 
     u = sub.add_parser(

@@ -225,4 +225,5 @@ def scale_arm_mass(robot: AerialManipulator, scale: float) -> AerialManipulator:
                     inertia.set(key, repr(float(inertia.get(key)) * scale))
     text = ET.tostring(root, encoding="unicode")
     return AerialManipulator.from_xml(text, ee_frame=robot.ee_frame, thrust=robot.thrust,
-                                      source=f"{robot.source} (arm mass x{scale:g})")
+                                      source=f"{robot.source} (arm mass x{scale:g})",
+                                      lock=dict(robot.locked))

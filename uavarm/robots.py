@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Mapping
 from pathlib import Path
 
 from uavarm.errors import ModelError
@@ -54,6 +55,8 @@ def find_urdf(spec: str | os.PathLike[str], relative_to: str | os.PathLike[str] 
 
 def load_robot(spec: str | os.PathLike[str] = DEFAULT_ROBOT,
                relative_to: str | os.PathLike[str] | None = None, ee_frame: str | None = None,
-               thrust: ThrustParameters | None = None) -> AerialManipulator:
-    """Load a shipped variant by name, or a URDF by path (see :func:`find_urdf`)."""
-    return AerialManipulator.from_urdf(find_urdf(spec, relative_to), ee_frame, thrust)
+               thrust: ThrustParameters | None = None,
+               lock: Mapping[str, float] | None = None) -> AerialManipulator:
+    """Load a shipped variant by name, or a URDF by path (see :func:`find_urdf`), with the
+    joints in ``lock`` (name -> angle [rad]) held fixed."""
+    return AerialManipulator.from_urdf(find_urdf(spec, relative_to), ee_frame, thrust, lock)

@@ -44,6 +44,17 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "robot": Key("str", "quadrotor_2link",
                      "a shipped URDF variant by name, or a path relative to this file"),
         "seed": Key("int", 0, "seed of every random choice (OMPL included)", minimum=0),
+        "lock": Key("lock", None, "arm joints held fixed, { joint_name = angle, ... } "
+                    "(Pinocchio's reduced model): a 5-joint arm with its wrist locked is a "
+                    "planar 3-joint arm", "rad"),
+    },
+    "uav": {
+        "rotor_arm": Key("float", None, "body centre to each rotor pair (default: the URDF's "
+                         "<uav> element, else 0.2)", "m", above=0.0),
+        "max_thrust_per_side": Key("float", None, "thrust limit of each rotor pair (default: "
+                                   "the URDF's, else 15)", "N", above=0.0),
+        "pitch_limit": Key("float", None, "allowed |pitch| (default: the URDF's, else 0.6)",
+                           "rad", above=0.0, maximum=1.5),
     },
     "target": {
         "kind": Key("str", "polyline", "shape of the EE target",
@@ -135,6 +146,10 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "tracking_frequency": Key("float", 5.0, "natural frequency of the computed-torque "
                                   "feedback of the tracked dynamic rollout (0: none)", "Hz",
                                   minimum=0.0),
+        "memory_budget_gib": Key("float", 2.0, "largest memory the Q-learner's tables may take "
+                                 "together (MDP, Q-table, DP optimum; they grow as bins^n x "
+                                 "steps x 3^n); a run that needs more is refused with the bins "
+                                 "that would fit", "GiB", above=0.0),
     },
     "mpc": {
         "horizon": Key("int", 20, "MPC horizon in control periods", minimum=1),
@@ -270,6 +285,7 @@ class LearningSpec:
     initial_q: str = SCHEMA["learning"]["initial_q"].default
     rollout_substeps: int = SCHEMA["learning"]["rollout_substeps"].default
     tracking_frequency: float = SCHEMA["learning"]["tracking_frequency"].default  # [Hz]
+    memory_budget_gib: float = SCHEMA["learning"]["memory_budget_gib"].default  # [GiB]
 
 
 @dataclass(frozen=True)
@@ -316,6 +332,15 @@ class SimulationSpec:
 
 
 @dataclass(frozen=True)
+class UavSpec:
+    """The ``[uav]`` keys: thrust parameters over the URDF's (None: the URDF's or the default)."""
+
+    rotor_arm: float | None = None  # [m]
+    max_thrust_per_side: float | None = None  # [N]
+    pitch_limit: float | None = None  # [rad]
+
+
+@dataclass(frozen=True)
 class Scenario:
     """A validated scenario. ``source`` is the file (or the embedded name) it came from."""
 
@@ -333,13 +358,23 @@ class Scenario:
     simulation: SimulationSpec = field(default_factory=SimulationSpec)
     source: str = ""
     base_dir: Path = field(default_factory=Path.cwd)
+    lock: tuple[tuple[str, float], ...] = ()  # (arm joint, angle [rad]) held fixed
+    uav: UavSpec = field(default_factory=lambda: UavSpec())
 
     # ------------------------------------------------------------------ builders
     def load_robot(self):
-        """The :class:`~uavarm.model.AerialManipulator` named by ``robot``."""
+        """The :class:`~uavarm.model.AerialManipulator` named by ``robot``, its ``lock``ed
+        joints fixed and the ``[uav]`` keys given over the URDF's thrust parameters."""
         from uavarm.robots import load_robot
 
-        return load_robot(self.robot, relative_to=self.base_dir)
+        robot = load_robot(self.robot, relative_to=self.base_dir, lock=dict(self.lock))
+        given = {k: v for k, v in vars(self.uav).items() if v is not None}
+        if not given:
+            return robot
+        from dataclasses import replace as _replace
+
+        return load_robot(self.robot, relative_to=self.base_dir, lock=dict(self.lock),
+                          thrust=_replace(robot.thrust, **given))
 
     def build_target(self):
         """The :class:`~uavarm.targets.Target` of the ``[target]`` section."""
@@ -412,6 +447,12 @@ def _check(src: str, section: str, key: str, spec: Key, value: Any) -> Any:
             raise ScenarioError(f"{where} must be a pair [x, z] of numbers, got {v!r}")
         return (number(v[0], "a pair [x, z] of numbers"), number(v[1], "a pair [x, z] of numbers"))
 
+    if kind == "lock":
+        if not isinstance(value, dict):
+            raise ScenarioError(f"{where} must be a table {{ joint_name = angle_rad }}, got "
+                                f"{value!r}")
+        return tuple(sorted((str(k), number(v, "an angle in radians"))
+                            for k, v in value.items()))
     if kind == "bool":
         if not isinstance(value, bool):
             raise ScenarioError(f"{where} must be true or false, got {value!r} "
@@ -570,6 +611,8 @@ def parse_scenario(text: str, source: str = "<string>", base_dir: str | os.PathL
         name=head["name"] or default_name,
         description=head["description"],
         robot=head["robot"],
+        lock=head["lock"] or (),
+        uav=UavSpec(**_section(source, "uav", raw.get("uav", {}))),
         seed=head["seed"],
         target=target,
         obstacles=tuple(obstacles),
