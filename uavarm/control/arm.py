@@ -235,10 +235,12 @@ class QPolicyArm:
 
     1. **State mapping.** The EE's world position now, from the base the controller is told and
        the measured joint angles, is expressed as the arm angles that put the EE there from the
-       MDP's planned base pose at k (IK); their bins give the grid state ``s``. So a base that
-       has drifted off its plan is seen as the EE state it produces, which is what the reward
-       scores. When that IK fails the measured angles are binned directly.
-    2. **Action.** ``a = policy[k, s]`` (greedy over the allowed actions; "hold" at a dead end);
+       MDP's planned base pose at k (IK, the solution nearest the measured angles); their bins
+       give the grid state ``s``. So a base that has drifted off its plan is seen as the EE state
+       it produces, which is what the reward scores. When that IK fails the measured angles are
+       binned directly.
+    2. **Action.** ``a = policy[k, s]`` (greedy over the allowed actions; "hold", the action
+       that moves no joint, at a dead end);
        the next grid state is ``s' = s + offset(a)``.
     3. **Torque.** ``torque="inverse_dynamics"`` (default): the policy's EE path around k is
        smoothed, and the torque is the RNEA of the ramp toward it for the measured state (module
@@ -271,6 +273,10 @@ class QPolicyArm:
     between steps and the actual base state, so held over 50 ms it drifts (the Q-learner's own
     open-loop rollout measures that drift); the recomputed one keeps the policy's decisions and
     closes the loop on the measured state.
+
+    Arms of 1 to 5 joints: the model's IK is analytic for two joints and, for other arms, the
+    solution nearest the reference it is given (the measured angles); for other than two joints
+    the controller asks to start from the MDP's start angles (:attr:`initial_arm`).
 
     Parameters
     ----------
@@ -321,6 +327,11 @@ class QPolicyArm:
         self._width = (robot.arm_upper - robot.arm_lower) / (mdp.spec.bins - 1)
         self._bins = mdp.spec.bins
         self._lower_l, self._width_l = self._lower.tolist(), self._width.tolist()
+        self._hold = mdp.hold
+        self._two = robot.n_arm == 2  # the two-joint binning
+        if not self._two:
+            self._strides = mdp.strides.tolist()
+            self.initial_arm = np.array(mdp.start_angles)  # [rad] (class docstring)
         # rows: the smoothed path at k and at k + 1 from the window's 2h + 1 points
         self._filter = np.stack([savgol_coeffs(2 * h + 1, 2, pos=h + j, use="dot")
                                  for j in (0, 1)]) if h > 0 else None
@@ -343,15 +354,19 @@ class QPolicyArm:
         q_plan = self._ramp.ik(p_now, self.mdp.base[k], q_arm)
         if q_plan is None:
             q_plan = q_arm
-        (q0, q1), (lo0, lo1), (w0, w1) = q_plan.tolist(), self._lower_l, self._width_l
         top = self._bins - 1  # round() halves to even, as np.rint does
-        return min(max(round((q0 - lo0) / w0), 0), top) * self._bins + \
-            min(max(round((q1 - lo1) / w1), 0), top)
+        if self._two:
+            (q0, q1), (lo0, lo1), (w0, w1) = q_plan.tolist(), self._lower_l, self._width_l
+            return min(max(round((q0 - lo0) / w0), 0), top) * self._bins + \
+                min(max(round((q1 - lo1) / w1), 0), top)
+        return sum(min(max(round((q - lo) / w), 0), top) * st for q, lo, w, st in
+                   zip(q_plan.tolist(), self._lower_l, self._width_l, self._strides,
+                       strict=True))
 
     def _action(self, k: int, s: int) -> int:
         """The greedy action of (k, s); "hold" where it is missing or masked."""
         a = int(self.policy[k, s])
-        return a if a >= 0 and self.mdp.mask[k, s, a] else 4
+        return a if a >= 0 and self.mdp.mask[k, s, a] else self._hold
 
     def smoothed_path(self, k: int, s: int) -> NDArray[np.float64]:
         """The policy's EE path from grid state ``s`` at step ``k``, smoothed, at k and k+1

@@ -6,7 +6,9 @@ Randomness comes in as pre-drawn uniforms ``u (E, K)`` from the caller's
 ``numpy.random.Generator`` (one per step, drawn whether or not it is used), so the stream of an
 episode depends only on its index: chunking and resuming cannot change the result. Masked
 actions hold -inf in Q and a per-(k, s) bit set says which are allowed, so the hot loop reads no
-mask array.
+mask array. The bit set is one uint16 word for up to 16 actions (one and two joints) and
+``ceil(A / 32)`` uint32 words beyond (27, 81, 243 actions for three to five joints): bit
+``a & 31`` of word ``a >> 5``. numba compiles the loop once per word type.
 """
 
 from __future__ import annotations
@@ -53,6 +55,11 @@ def _rate(visits, k, s, a, alpha, harmonic):
 
 
 @njit(cache=True, nogil=True)
+def _bit(allowed, k, s, a):
+    return (allowed[k, s, a >> 5] >> (a & 31)) & 1
+
+
+@njit(cache=True, nogil=True)
 def run_episodes(Q, visits, allowed, reward, offsets, start, alpha, harmonic, gamma, eps, u,
                  backward, ep_reward):
     """Run ``len(eps)`` epsilon-greedy episodes from ``start``, updating Q and visits in place.
@@ -61,7 +68,8 @@ def run_episodes(Q, visits, allowed, reward, offsets, start, alpha, harmonic, ga
     ----------
     Q : float64 (K, S, A), -inf at masked actions; visits : uint16 (K, S, A), counted only
         with the harmonic rate.
-    allowed : uint16 (K, S), bit a set when action a is allowed.
+    allowed : uint16 or uint32 (K, S, W), bit ``a & 31`` of word ``a >> 5`` set when action
+        a is allowed (:func:`allowed_bits`).
     reward : float64 (K + 1, S), the reward of arriving in s at k.
     offsets : int64 (A,), flat-state step of each action.
     eps : float64 (E,), exploration rate of each episode; u : float64 (E, K) in [0, 1): step k
@@ -84,6 +92,7 @@ def run_episodes(Q, visits, allowed, reward, offsets, start, alpha, harmonic, ga
     second best without a second scan.
     """
     K, S, A = Q.shape
+    W = allowed.shape[2]
     path_s = np.empty(K, np.int64)
     path_a = np.empty(K, np.int64)
     path_r = np.empty(K, np.float64)
@@ -101,18 +110,21 @@ def run_episodes(Q, visits, allowed, reward, offsets, start, alpha, harmonic, ga
         nb_v[0] = best_v
         nb_2[0] = second_v
         for k in range(K):
-            bits = allowed[k, s]
-            if bits == 0:
+            any_ok = False
+            for i in range(W):
+                if allowed[k, s, i] != 0:
+                    any_ok = True
+            if not any_ok:
                 break  # dead end: the episode stops
             x = u[e, k]
             act = best_a
             if x < ee:
                 n_ok = 0
                 for a in range(A):
-                    n_ok += (bits >> a) & 1
+                    n_ok += _bit(allowed, k, s, a)
                 pick = int(x / ee * n_ok)
                 for a in range(A):
-                    if (bits >> a) & 1:
+                    if _bit(allowed, k, s, a):
                         if pick == 0:
                             act = a
                             break
@@ -153,10 +165,22 @@ def run_episodes(Q, visits, allowed, reward, offsets, start, alpha, harmonic, ga
     return updates
 
 
+def word_type(n_actions: int) -> tuple[type, int]:
+    """(numpy word type, words) of the bit sets of ``n_actions`` actions."""
+    if n_actions <= 16:
+        return np.uint16, 1
+    return np.uint32, -(-n_actions // 32)
+
+
 def allowed_bits(mask: np.ndarray) -> np.ndarray:
-    """(K, S) uint16: bit a set where ``mask[k, s, a]``."""
-    weights = (1 << np.arange(mask.shape[2])).astype(np.uint16)
-    return (mask.astype(np.uint16) * weights).sum(axis=2, dtype=np.uint16)
+    """(K, S, W) words of bit sets: bit ``a & 31`` of word ``a >> 5`` set where
+    ``mask[k, s, a]`` (:func:`word_type` gives the word type and W)."""
+    K, S, A = mask.shape
+    dtype, words = word_type(A)
+    size = np.dtype(dtype).itemsize
+    raw = np.zeros((K, S, words * size), np.uint8)
+    raw[:, :, :-(-A // 8)] = np.packbits(mask, axis=2, bitorder="little")
+    return raw.view(np.dtype(dtype).newbyteorder("<")).astype(dtype, copy=False)
 
 
 _WARM = {"seconds": None}
@@ -171,20 +195,25 @@ def warmup() -> float:
     if _WARM["seconds"] is not None:
         return 0.0
     t0 = time.perf_counter()
-    K, S, A = 2, 4, 9
-    Q = np.zeros((K, S, A))
-    visits = np.zeros((K, S, A), np.uint16)
-    Q[:, :, :4] = -np.inf
-    Q[:, :, 5:] = -np.inf
-    allowed = np.full((K, S), 1 << 4, np.uint16)
-    reward = np.ones((K + 1, S))
-    offsets = np.zeros(A, np.int64)
-    eps = np.full(1, 0.5)
-    u = np.full((1, K), 0.25)
-    out = np.zeros(1)
-    for backward in (False, True):
-        for harmonic in (False, True):
-            run_episodes(Q, visits, allowed, reward, offsets, 0, 0.5, harmonic, 0.9, eps, u,
-                         backward, out)
+    K, S = 2, 4
+    for A in (9, 27):  # both word types
+        hold = A // 2
+        Q = np.full((K, S, A), -np.inf)
+        Q[:, :, hold] = 0.0
+        visits = np.zeros((K, S, A), np.uint16)
+        mask = np.zeros((K, S, A), bool)
+        mask[:, :, hold] = True
+        allowed = allowed_bits(mask)
+        reward = np.ones((K + 1, S))
+        offsets = np.zeros(A, np.int64)
+        reward.setflags(write=False)  # as the MDP's tables: numba types read-only arrays apart
+        offsets.setflags(write=False)
+        eps = np.full(1, 0.5)
+        u = np.full((1, K), 0.25)
+        out = np.zeros(1)
+        for backward in (False, True):
+            for harmonic in (False, True):
+                run_episodes(Q, visits, allowed, reward, offsets, 0, 0.5, harmonic, 0.9, eps,
+                             u, backward, out)
     _WARM["seconds"] = time.perf_counter() - t0
     return _WARM["seconds"]

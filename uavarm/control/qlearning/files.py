@@ -110,13 +110,16 @@ def save_qtable(path: str | os.PathLike[str], report) -> Path:
 
 
 def rollout_csv(report) -> str:
-    """CSV text of the greedy grid rollout: ``t, q_shoulder, q_elbow, tau_shoulder, tau_elbow,
-    ee_x, ee_z, target_x, target_z`` (s, rad, N m, m). ``tau`` is the torque applied from that
-    sample to the next; the last row has none (``nan``)."""
+    """CSV text of the greedy grid rollout: ``t``, ``q_<joint>`` of every joint, ``tau_<joint>``
+    of every joint, ``ee_x, ee_z, target_x, target_z`` (s, rad, N m, m); for the default arm
+    ``t, q_shoulder, q_elbow, tau_shoulder, tau_elbow, ...``. ``tau`` is the torque applied from
+    that sample to the next; the last row has none (``nan``)."""
     g = report.greedy
-    tau = np.vstack((g.tau, np.full((1, 2), np.nan)))
+    names = report.mdp.joint_names
+    tau = np.vstack((g.tau, np.full((1, len(names)), np.nan)))
     cols = np.column_stack((g.t, g.q, tau, g.ee, g.target))
-    head = "t,q_shoulder,q_elbow,tau_shoulder,tau_elbow,ee_x,ee_z,target_x,target_z"
+    head = ",".join(["t", *(f"q_{j}" for j in names), *(f"tau_{j}" for j in names),
+                     "ee_x", "ee_z", "target_x", "target_z"])
     rows = [",".join(repr(float(v)) for v in row) for row in cols]
     return "\n".join([head, *rows]) + "\n"
 

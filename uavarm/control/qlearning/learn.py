@@ -45,7 +45,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from uavarm.control.qlearning import _kernels
-from uavarm.control.qlearning.mdp import ArmMdp
+from uavarm.control.qlearning.mdp import ArmMdp, check_budget, policy_dtype
 from uavarm.errors import LearningError
 from uavarm.scenario import SCHEMA, LearningSpec
 
@@ -249,9 +249,9 @@ def initial_q(mdp: ArmMdp, settings: LearnSettings) -> NDArray[np.float64]:
     horizon = left if g == 1.0 else (1.0 - g ** left) / (1.0 - g)
     nxt = np.clip(np.arange(S)[:, None] + mdp.offsets[None, :], 0, S - 1)
     q = np.empty((K, S, A))
-    for k in range(K):
+    for k in range(K):  # a step at a time: no temporary of the table's size
         q[k] = mdp.reward[k + 1][nxt] * horizon[k]
-    q[~mdp.mask] = -np.inf
+        q[k][~mdp.mask[k]] = -np.inf
     return q
 
 
@@ -306,7 +306,9 @@ def train(mdp: ArmMdp, settings: LearnSettings, seed: int, *,
     checkpoint_every
         Call ``on_checkpoint(state)`` after every this many episodes (and at the end).
     on_checkpoint
-        Receives a :class:`TrainState` (copies of the tables) to write.
+        Receives a :class:`TrainState` to write. Its tables are read-only views of the ones
+        being learned, not copies (a copy of a large table could pass the memory budget):
+        valid until the callback returns; copy them to keep them.
     progress
         Show a tqdm bar on stderr (episodes/s and the running mean step reward).
     stop_after
@@ -316,7 +318,8 @@ def train(mdp: ArmMdp, settings: LearnSettings, seed: int, *,
     Raises
     ------
     LearningError, CheckpointError
-        Bad settings; a ``resume`` state of another run.
+        Bad settings; tables larger than the memory budget (checked before the Q-table is
+        allocated); a ``resume`` state of another run.
     TrainingInterrupted
         On Ctrl-C (SIGINT in the main thread): the episodes of the chunk under way finish, the
         state goes to ``on_checkpoint``, then this is raised with the partial result.
@@ -325,6 +328,7 @@ def train(mdp: ArmMdp, settings: LearnSettings, seed: int, *,
                                          not isinstance(checkpoint_every, int) or
                                          checkpoint_every <= 0):
         raise LearningError(f"checkpoint_every must be an integer > 0, got {checkpoint_every!r}")
+    check_budget(mdp.sizes, mdp.spec.memory_budget_gib, "Q-learning", "learner_run_bytes")
     if resume is not None:
         check_resumable(resume, mdp, settings, seed)
         state = resume
@@ -346,8 +350,11 @@ def train(mdp: ArmMdp, settings: LearnSettings, seed: int, *,
     backward = settings.update_order == "backward"
     end = E if stop_after is None else min(E, max(done, stop_after))
 
-    def snapshot() -> TrainState:
-        return TrainState(q=q.copy(), visits=visits.copy(), episode=done,
+    def snapshot() -> TrainState:  # read-only views: the tables are not copied
+        q_view, v_view = q.view(), visits.view()
+        q_view.setflags(write=False)
+        v_view.setflags(write=False)
+        return TrainState(q=q_view, visits=v_view, episode=done,
                           episode_reward=history[:done].copy(),
                           rng_state=rng.bit_generator.state, settings=settings, seed=state.seed,
                           fingerprint=mdp.fingerprint)
@@ -405,11 +412,13 @@ def train(mdp: ArmMdp, settings: LearnSettings, seed: int, *,
 
 def greedy_policy(mdp: ArmMdp, q: NDArray[np.float64]) -> NDArray[np.int8]:
     """The greedy policy (K, S) of a Q-table over the allowed actions (lowest index among ties),
-    -1 at dead ends."""
-    qm = np.where(mdp.mask, q, -np.inf)
-    best = np.argmax(qm, axis=2)
-    dead = ~mdp.mask.any(axis=2)
-    return np.where(dead, -1, best).astype(np.int8)
+    -1 at dead ends; int8 (int16 for more than 127 actions)."""
+    out = np.empty((mdp.n_steps, mdp.n_states), policy_dtype(mdp.n_actions))
+    for k in range(mdp.n_steps):  # a step at a time: no temporary of the table's size
+        allowed = mdp.mask[k]
+        best = np.argmax(np.where(allowed, q[k], -np.inf), axis=1)
+        out[k] = np.where(allowed.any(axis=1), best, -1)
+    return out
 
 
 def settings_json(settings: LearnSettings) -> str:

@@ -1,21 +1,24 @@
 """The arm-tracking MDP, tabulated once from the model, and its exact optimum by backward DP.
 
-State, action and reward (``K = N - 1`` control steps between the ``N`` target samples):
+State, action and reward for an arm of ``n`` joints (1 to 5; ``K = N - 1`` control steps
+between the ``N`` target samples):
 
 =======  ==========================================  ==========================================
 symbol   meaning                                     unit / range
 =======  ==========================================  ==========================================
 k        time index of the target sample             0 .. N-1 (decisions at 0 .. K-1)
-i, j     shoulder and elbow bin: ``q = lower + i w``  0 .. bins-1, ``w = (upper-lower)/(bins-1)``
-s        flat state ``i * bins + j``                  0 .. bins^2 - 1
-a        (di, dj) in {-m, 0, +m}^2, m = action_step   9 actions; index 4 is "hold"
+i_j      bin of joint j: ``q_j = lower_j + i_j w_j``  0 .. bins-1, ``w = (upper-lower)/(bins-1)``
+s        flat state ``sum_j i_j bins^(n-1-j)``        0 .. bins^n - 1 (2 joints: ``i bins + j``)
+a        (d_1, .., d_n) in {-m, 0, +m}^n             3^n actions, m = action_step; "hold" (all
+                                                     zeros) is :attr:`ArmMdp.hold`, 4 for two
 r        reward on arriving in s' at k+1              ``step_reward(|ee(k+1, s') - p(k+1)|)``
 =======  ==========================================  ==========================================
 
 Design choices (the *why* is in each docstring):
 
-* Transitions are deterministic on the grid: action a moves the state by (di, dj) bins, so the
-  arm moves at the constant joint velocity ``omega = (di w_1, dj w_2) / dt_k`` during step k.
+* Transitions are deterministic on the grid: action a moves the state by (d_1, .., d_n) bins, so
+  the arm moves at the constant joint velocity ``omega = (d_1 w_1, .., d_n w_n) / dt_k`` during
+  step k.
 * The torque of action a in state s at step k is Pinocchio's inverse dynamics (RNEA) of that
   motion at its start: the arm at the bin angles with velocity ``omega`` and zero joint
   acceleration, the base at its pose, velocity and acceleration of ``t_k`` (the base is
@@ -27,12 +30,21 @@ Design choices (the *why* is in each docstring):
   URDF velocity limit, or its next bin leaves the joint range.
 * A state with every action masked is a dead end: the episode stops there and collects nothing
   more (rewards are >= 0, so a dead end is never better than going on).
+* The tables grow as ``bins^n x K x 3^n``. Their size is computed from the arm, the bins and
+  the target's length before anything is allocated (:func:`table_sizes`); a run that does not
+  fit the ``[learning]`` memory budget is refused with the size it needs and the largest bins
+  that would fit (:func:`check_budget`).
 
 Tables for every grid state come vectorised: EE positions from ``ee_in_body_batch`` and
-``body_to_world``; torques from ten RNEA calls per arm configuration that give the exact
+``body_to_world``; torques from RNEA calls per arm configuration that give the exact
 coefficients of the arm torque as a function of the base's specific force and pitch
 acceleration (linear) and of the pitch and joint rates (quadratic); see
 :func:`torque_coefficients`. A test checks the tables against ``arm_inverse_dynamics``.
+
+Inverse kinematics only checks that every target sample is reachable and picks the start. For
+two joints both elbow branches are known (``ik_solutions``) and the start is put on a branch
+that reaches every sample; for other arms the model's IK gives the solution nearest a
+reference, chained from sample to sample (each sample's nearest the one before).
 """
 
 from __future__ import annotations
@@ -55,7 +67,14 @@ from uavarm.targets import Target
 
 _D = SCHEMA["learning"]  # one source of the defaults
 _SPAN_TOL = 1e-6  # [s] the base trajectory may end this much before the target
-HOLD = 4  # index of the action (0, 0)
+MAX_JOINTS = 5  # [-] the largest arm the tables are built for
+GIB = 1 << 30  # [bytes] per GiB
+_TAU_SCRATCH = 64 << 20  # [bytes] cap on the torque temporaries of a block of time steps
+
+
+def hold_action(n_arm: int) -> int:
+    """Index of the action that moves no joint, (0, .., 0): ``(3^n - 1) / 2`` (4 for two)."""
+    return (3 ** n_arm - 1) // 2
 
 
 @dataclass(frozen=True)
@@ -66,13 +85,14 @@ class MdpSpec:
     ------
     LearningError
         For fewer than two bins, an action step below one bin or not below ``bins``, an unknown
-        reward shape or a non-positive reward scale.
+        reward shape, a non-positive reward scale or a non-positive memory budget.
     """
 
     bins: int = _D["bins"].default  # [-] angle bins per arm joint over its limits
     action_step: int = _D["action_step"].default  # [bins] joint motion per control period
     reward_shape: str = _D["reward_shape"].default  # see uavarm.metrics.step_reward
     reward_scale: float = _D["reward_scale"].default  # [m] scale of the reward shape
+    memory_budget_gib: float = _D["memory_budget_gib"].default  # [GiB] for all the tables
 
     def __post_init__(self) -> None:
         if isinstance(self.bins, bool) or not isinstance(self.bins, int) or self.bins < 2:
@@ -87,6 +107,15 @@ class MdpSpec:
         if not (isinstance(self.reward_scale, int | float) and math.isfinite(self.reward_scale)
                 and self.reward_scale > 0):
             raise LearningError(f"reward_scale must be > 0 m, got {self.reward_scale!r}")
+        b = self.memory_budget_gib
+        if isinstance(b, bool) or not (isinstance(b, int | float) and math.isfinite(b)
+                                       and b > 0):
+            raise LearningError(f"memory_budget_gib must be > 0 GiB, got {b!r}")
+
+    @property
+    def memory_budget_bytes(self) -> int:
+        """The memory budget [bytes]."""
+        return int(self.memory_budget_gib * GIB)
 
     @classmethod
     def from_spec(cls, spec: LearningSpec, **overrides: Any) -> MdpSpec:
@@ -96,9 +125,151 @@ class MdpSpec:
         return cls(**kw)
 
 
+# ---------------------------------------------------------------------- sizes
+def n_products(n_arm: int) -> int:
+    """Quadratic monomials of the rates (pitchd, omega_1 .. omega_n): ``(n+1)(n+2)/2``."""
+    return (n_arm + 1) * (n_arm + 2) // 2
+
+
+def mask_words(n_actions: int) -> tuple[int, int]:
+    """(words, bytes per word) of the learner's allowed-action bit sets: one uint16 up to 16
+    actions (one and two joints), else uint32 words."""
+    return (1, 2) if n_actions <= 16 else (-(-n_actions // 32), 4)
+
+
+def _tau_block(n_states: int, n_actions: int, chunk: int) -> int:
+    """Time steps per block of the torque mask: ``chunk``, fewer when their temporaries
+    (9 bytes per state and action and step) would pass :data:`_TAU_SCRATCH`."""
+    return max(1, min(chunk, _TAU_SCRATCH // max(1, 9 * n_states * n_actions)))
+
+
+@dataclass(frozen=True)
+class TableSizes:
+    """Bytes a Q-learning run's tables take at their peak, from the sizes alone.
+
+    ``mdp_bytes``: the tabulated MDP (mask K x S x A bools, EE positions, rewards, torque
+    coefficients) and the temporaries of its build; ``learner_bytes``: the Q-table (float64),
+    the visit counts (uint16), the allowed-action bit sets and the per-step temporaries of the
+    initial Q and the greedy policy; ``dp_bytes``: the DP's value (float64) and policy (int8)
+    tables and one backup's temporaries. Python integers: no overflow however large.
+    """
+
+    n_arm: int  # [-] arm joints
+    bins: int  # [-] per joint
+    n_samples: int  # [-] N target samples (K = N - 1 steps)
+    n_states: int  # [-] S = bins^n per step
+    n_actions: int  # [-] A = 3^n
+    mdp_bytes: int  # [bytes]
+    learner_bytes: int  # [bytes]
+    dp_bytes: int  # [bytes]
+
+    @property
+    def total_bytes(self) -> int:
+        """Everything a training run holds at once, DP optimum included [bytes]."""
+        return self.mdp_bytes + self.learner_bytes + self.dp_bytes
+
+    @property
+    def learner_run_bytes(self) -> int:
+        """The MDP and the learner's tables [bytes]."""
+        return self.mdp_bytes + self.learner_bytes
+
+    @property
+    def dp_run_bytes(self) -> int:
+        """The MDP and the DP's tables [bytes]."""
+        return self.mdp_bytes + self.dp_bytes
+
+    @property
+    def q_entries(self) -> int:
+        """K x S x A."""
+        return (self.n_samples - 1) * self.n_states * self.n_actions
+
+    def as_dict(self) -> dict[str, int]:
+        """Plain-data copy (JSON-ready), with the total."""
+        return {"n_arm": self.n_arm, "bins": self.bins, "n_samples": self.n_samples,
+                "n_states": self.n_states, "n_actions": self.n_actions,
+                "q_entries": self.q_entries, "mdp_bytes": self.mdp_bytes,
+                "learner_bytes": self.learner_bytes, "dp_bytes": self.dp_bytes,
+                "total_bytes": self.total_bytes}
+
+
+def table_sizes(n_arm: int, bins: int, n_samples: int, chunk: int = 16) -> TableSizes:
+    """The bytes of every table of a run with ``n_arm`` joints, ``bins`` bins per joint and
+    ``n_samples`` target samples (see :class:`TableSizes`); nothing is allocated."""
+    n, N = int(n_arm), int(n_samples)
+    K, S, A, P = N - 1, int(bins) ** n, 3 ** n, n_products(n)
+    words, word_bytes = mask_words(A)
+    mdp = (16 * n * S  # grid indices and angles
+           + 16 * N * S + 32 * S  # EE table, the body-frame EE and one step's world points
+           + 8 * N * S + 32 * S  # rewards and one step's distances
+           + 8 * n * (3 + P) * S  # torque coefficients
+           + K * S * A + -(-K * S * A // 8)  # the mask, packed once for the fingerprint
+           + 3 * S * A  # on-grid test
+           + 8 * K * A * (n + P + 1)  # joint rates and their products
+           + 9 * _tau_block(S, A, chunk) * S * A)  # torque temporaries of a block
+    learner = (10 * K * S * A  # Q (float64) and visits (uint16)
+               + word_bytes * words * K * S + -(-K * S * A // 8)  # bit sets and their packing
+               + K * S + 32 * S * A)  # greedy policy (int8), per-step temporaries
+    dp = 8 * (K + 1) * S + K * S + 40 * S * A
+    return TableSizes(n, int(bins), N, S, A, mdp, learner, dp)
+
+
+def largest_bins(n_arm: int, n_samples: int, budget_bytes: int,
+                 part: str = "total_bytes") -> int:
+    """The largest bins per joint whose tables fit ``budget_bytes`` (0 when not even 2 do).
+
+    ``part`` is the :class:`TableSizes` attribute compared (``total_bytes`` by default).
+    """
+    def fits(b: int) -> bool:
+        return getattr(table_sizes(n_arm, b, n_samples), part) <= budget_bytes
+
+    if not fits(2):
+        return 0
+    lo, hi = 2, 4
+    while fits(hi):
+        lo, hi = hi, 2 * hi
+    while hi - lo > 1:  # fits(lo), not fits(hi)
+        mid = (lo + hi) // 2
+        lo, hi = (mid, hi) if fits(mid) else (lo, mid)
+    return lo
+
+
+def _gib(n_bytes: int) -> str:
+    g = n_bytes / GIB
+    return f"{g:.3g} GiB" if g < 1e5 else f"{g:.2e} GiB"
+
+
+def _count(n: int) -> str:
+    return str(n) if n < 10 ** 7 else f"{n:.3e}"
+
+
+def check_budget(sizes: TableSizes, budget_gib: float, what: str = "Q-learning",
+                 part: str = "total_bytes") -> None:
+    """Refuse tables larger than the memory budget, in one line: the size they need and the
+    largest bins that would fit.
+
+    Raises
+    ------
+    LearningError
+        When ``getattr(sizes, part)`` exceeds ``budget_gib`` [GiB].
+    """
+    need = getattr(sizes, part)
+    budget = int(budget_gib * GIB)
+    if need <= budget:
+        return
+    best = largest_bins(sizes.n_arm, sizes.n_samples, budget, part)
+    fit = (f"at most {best} bins per joint fit" if best else
+           "not even 2 bins per joint fit: shorten the target or raise the budget")
+    raise LearningError(
+        f"{what} with {sizes.bins} bins per joint ({sizes.n_arm}-joint arm: "
+        f"{_count(sizes.n_states)} states x {sizes.n_samples - 1} steps x "
+        f"{sizes.n_actions} actions) needs "
+        f"{_gib(need)} of tables, more than the memory budget of {budget_gib:g} GiB "
+        f"([learning] memory_budget_gib); {fit}")
+
+
 @dataclass(frozen=True, eq=False)
 class ArmMdp:
-    """The tabulated MDP (build it with :func:`build_mdp`).
+    """The tabulated MDP (build it with :func:`build_mdp`); ``n`` arm joints.
 
     Attributes
     ----------
@@ -113,37 +284,41 @@ class ArmMdp:
         Base velocity (xd, zd [m/s], pitchd [rad/s]).
     base_acc : ndarray (N, 3)
         Base acceleration (xdd, zdd [m/s^2], pitchdd [rad/s^2]).
-    joint_grid : ndarray (2, bins)
-        Bin angles [rad] of shoulder and elbow, from the lower to the upper limit.
-    angles : ndarray (S, 2)
-        Arm angles [rad] of every flat state ``s = i * bins + j``.
-    steps : ndarray (9, 2) int
-        Bin steps (di, dj) of the actions.
-    offsets : ndarray (9,) int
-        Flat-state offsets ``di * bins + dj``.
-    omega : ndarray (K, 9, 2)
+    joint_grid : ndarray (n, bins)
+        Bin angles [rad] of every joint, from the lower to the upper limit.
+    angles : ndarray (S, n)
+        Arm angles [rad] of every flat state (module docstring).
+    steps : ndarray (A, n) int
+        Bin steps of the actions, ``itertools.product((-m, 0, m), repeat=n)``.
+    offsets : ndarray (A,) int
+        Flat-state offsets ``steps @ strides``.
+    omega : ndarray (K, A, n)
         Joint velocity [rad/s] of each action at each step.
     ee : ndarray (N, S, 2)
         EE world position [m] of every state at every sample.
     reward : ndarray (N, S)
         Reward of being in state s at sample k (row 0 is never collected).
-    mask : ndarray (K, S, 9) bool
+    mask : ndarray (K, S, A) bool
         True where the action is allowed (torque, velocity and joint limits).
     start : int
         Start state: the IK solution of the target at t0 from the base pose at t0, binned.
-    start_angles : ndarray (2,)
+    start_angles : ndarray (n,)
         That IK solution [rad] before binning.
-    effort_limit, velocity_limit : ndarray (2,)
+    effort_limit, velocity_limit : ndarray (n,)
         URDF limits [N m], [rad/s].
     reach : float
-        Arm length l1 + l2 [m] (the accuracy scale).
-    ik_branches : ndarray (N, 2) bool
+        Arm length, the sum of the link lengths [m] (the accuracy scale).
+    ik_branches : ndarray (N, 2) bool, or (N, 0) for an arm of other than two joints
         Whether the negative- (column 0) and positive-elbow (column 1) IK solution of each
         target sample lies inside the joint limits. When neither column is all True, the arm
         must switch branches on the way (through a stretched elbow), and no policy can track
         the whole target closely: see :meth:`branch_summary`.
     fingerprint : str
         SHA-256 of the tables; a checkpoint is only resumed on the MDP it was written for.
+    joint_names : tuple of str
+        The arm joints, from the body outwards.
+    sizes : TableSizes
+        The bytes the run's tables take (:func:`table_sizes`).
     """
 
     spec: MdpSpec
@@ -167,8 +342,10 @@ class ArmMdp:
     reach: float
     ik_branches: NDArray[np.bool_]
     fingerprint: str
-    _acc_coef: NDArray[np.float64]  # (S, 2, 3) torque per body-frame specific force, pitchdd
-    _quad_coef: NDArray[np.float64]  # (S, 2, 6) torque per products of (pitchd, omega)
+    joint_names: tuple[str, ...]
+    sizes: TableSizes
+    _acc_coef: NDArray[np.float64]  # (S, n, 3) torque per body-frame specific force, pitchdd
+    _quad_coef: NDArray[np.float64]  # (S, n, P) torque per products of (pitchd, omega)
 
     @property
     def n_samples(self) -> int:
@@ -181,14 +358,29 @@ class ArmMdp:
         return int(self.t.size - 1)
 
     @property
+    def n_arm(self) -> int:
+        """n, the arm joints."""
+        return int(self.angles.shape[1])
+
+    @property
     def n_states(self) -> int:
-        """S = bins^2 grid states per time index."""
+        """S = bins^n grid states per time index."""
         return int(self.angles.shape[0])
 
     @property
     def n_actions(self) -> int:
-        """A = 9."""
+        """A = 3^n."""
         return int(self.steps.shape[0])
+
+    @property
+    def hold(self) -> int:
+        """Index of the action that moves no joint (4 for two joints)."""
+        return hold_action(self.n_arm)
+
+    @property
+    def strides(self) -> NDArray[np.int64]:
+        """(n,) flat-state step of one bin of each joint, ``bins^(n-1-j)``."""
+        return self.spec.bins ** np.arange(self.n_arm - 1, -1, -1, dtype=np.int64)
 
     @property
     def dt(self) -> NDArray[np.float64]:
@@ -196,7 +388,14 @@ class ArmMdp:
         return np.diff(self.t)
 
     def branch_summary(self) -> dict:
-        """Times [s] over which each IK branch is valid, and whether one branch covers all."""
+        """Times [s] over which each IK branch is valid, and whether one branch covers all.
+
+        Elbow branches are those of a 2-joint arm; for another arm ``single_branch`` is True
+        (the chained IK of :func:`build_mdp` reached every sample) and the times are None.
+        """
+        if self.ik_branches.shape[1] != 2:
+            return {"single_branch": True, "negative_elbow_valid_s": None,
+                    "positive_elbow_valid_s": None}
         out: dict = {"single_branch": bool(self.ik_branches.all(axis=0).any())}
         for col, name in enumerate(("negative_elbow", "positive_elbow")):
             ok = np.flatnonzero(self.ik_branches[:, col])
@@ -210,7 +409,7 @@ class ArmMdp:
 
     def torque(self, k: NDArray[np.int64] | int, s: NDArray[np.int64] | int,
                a: NDArray[np.int64] | int) -> NDArray[np.float64]:
-        """Arm torques (..., 2) [N m] of action a in state s at step k (broadcast indices).
+        """Arm torques (..., n) [N m] of action a in state s at step k (broadcast indices).
 
         Exactly ``arm_inverse_dynamics`` of the action's motion (module docstring), from the
         tabulated RNEA coefficients.
@@ -231,54 +430,76 @@ def _specific_force(base: NDArray, base_acc: NDArray) -> NDArray:
     return np.stack((c * ax - s * az, s * ax + c * az, base_acc[..., 2]), axis=-1)
 
 
+def _pairs(n_rates: int) -> list[tuple[int, int]]:
+    """Index pairs of the cross products, ``itertools.combinations``' order."""
+    return list(itertools.combinations(range(n_rates), 2))
+
+
 def _products(w: NDArray) -> NDArray:
-    """The six quadratic monomials of w = (w0, w1, w2): squares, then the cross products."""
-    w0, w1, w2 = w[..., 0], w[..., 1], w[..., 2]
-    return np.stack((w0 * w0, w1 * w1, w2 * w2, w0 * w1, w0 * w2, w1 * w2), axis=-1)
+    """The quadratic monomials of w = (w0, .., wn): the squares, then the cross products
+    ``w_i w_j`` for i < j in lexicographic order (2 joints: w0^2, w1^2, w2^2, w0 w1, w0 w2,
+    w1 w2)."""
+    m = w.shape[-1]
+    cols = [w[..., i] * w[..., i] for i in range(m)]
+    cols += [w[..., i] * w[..., j] for i, j in _pairs(m)]
+    return np.stack(cols, axis=-1)
+
+
+def _check_joints(robot: AerialManipulator) -> None:
+    if not 1 <= robot.n_arm <= MAX_JOINTS:
+        raise LearningError(f"{robot.source}: the Q-learner is for arms of 1 to {MAX_JOINTS} "
+                            f"joints, this one has {robot.n_arm}")
 
 
 def torque_coefficients(robot: AerialManipulator,
                         angles: NDArray[np.float64]) -> tuple[NDArray, NDArray]:
-    """Exact coefficients of the arm torque, from Pinocchio's RNEA, for arm angles (S, 2).
+    """Exact coefficients of the arm torque, from Pinocchio's RNEA, for arm angles (S, n).
 
     With the base prescribed, the arm torque of a motion with zero joint acceleration is
 
-        tau = A(q) (f_x, f_z, pitchdd) + C(q) (w0^2, w1^2, w2^2, w0 w1, w0 w2, w1 w2),
+        tau = A(q) (f_x, f_z, pitchdd) + C(q) products(w),
 
     where (f_x, f_z) is the base's acceleration minus gravity, ``(xdd, zdd + g)``, in body axes
     (gravity acts like an upward acceleration of the base, and a rotation of the whole plane
-    only rotates that vector), ``w = (pitchd, omega_1, omega_2)``, and the base's translational
-    velocity does not enter (Galilean invariance). RNEA is exactly linear in accelerations and
-    quadratic in velocities, so ten RNEA calls per configuration at pitch 0 give A and C
-    exactly: one at rest, three unit accelerations, three unit rates and three pairs of rates.
+    only rotates that vector), ``w = (pitchd, omega_1, .., omega_n)``, ``products`` the squares
+    then the cross products of w (:func:`_products`), and the base's translational velocity does
+    not enter (Galilean invariance). RNEA is exactly linear in accelerations and quadratic in
+    velocities, so ``1 + 3 + (n+1) + n(n+1)/2`` RNEA calls per configuration at pitch 0 give A
+    and C exactly: one at rest, three unit accelerations, the n + 1 unit rates and their pairs
+    (ten calls for two joints).
 
     Returns
     -------
-    (A, C) : ndarray (S, 2, 3), ndarray (S, 2, 6)
+    (A, C) : ndarray (S, n, 3), ndarray (S, n, (n+1)(n+2)/2)
         [N m per m/s^2 or rad/s^2], [N m per (rad/s)^2].
+
+    Raises
+    ------
+    LearningError
+        For an arm of no joints or of more than :data:`MAX_JOINTS`.
     """
-    if robot.n_arm != 2:
-        raise LearningError(f"{robot.source}: the Q-learner is for a 2-joint arm, this one has "
-                            f"{robot.n_arm}")
+    _check_joints(robot)
+    na = robot.n_arm
     n = angles.shape[0]
-    A = np.empty((n, 2, 3))
-    C = np.empty((n, 2, 6))
+    A = np.empty((n, na, 3))
+    C = np.empty((n, na, n_products(na)))
     q = np.zeros(robot.nq)
     zero = np.zeros(robot.nv)
     eye = np.eye(robot.nv)
-    pairs = ((2, 3), (2, 4), (3, 4))  # (pitch, shoulder), (pitch, elbow), (shoulder, elbow)
+    rates = range(2, N_BASE + na)  # v indices of (pitch, joint 1, .., joint n)
+    pairs = _pairs(na + 1)  # over (pitch, joints): the products' order
     rnea = robot.inverse_dynamics
     for s in range(n):
         q[N_BASE:] = angles[s]
         rest = rnea(q, zero, zero)[N_BASE:]
         for c in range(3):
             A[s, :, c] = rnea(q, zero, eye[c])[N_BASE:] - rest
-        sq = [rnea(q, eye[c], zero)[N_BASE:] - rest for c in (2, 3, 4)]
-        for c in range(3):
+        sq = [rnea(q, eye[c], zero)[N_BASE:] - rest for c in rates]
+        for c in range(na + 1):
             C[s, :, c] = sq[c]
-        for c, (i, j) in enumerate(pairs):
-            C[s, :, 3 + c] = (rnea(q, eye[i] + eye[j], zero)[N_BASE:] - rest
-                              - sq[i - 2] - sq[j - 2])
+        for c, (i, j) in enumerate(pairs, start=na + 1):
+            C[s, :, c] = (rnea(q, eye[2 + i] + eye[2 + j], zero)[N_BASE:] - rest
+                          - sq[i] - sq[j])
     # the z column is the gravity response per m/s^2: rest == A[:, :, 1] * g (a test checks it)
     return A, C
 
@@ -294,11 +515,39 @@ def _sample_base(base: BaseTrajectory, t: NDArray) -> tuple[NDArray, NDArray, ND
     return pose, rate, acc
 
 
-def _check_reachable(robot: AerialManipulator, target: NDArray, pose: NDArray, t: NDArray,
-                     ee: NDArray) -> NDArray:
-    """IK of every target sample from its base pose; returns the start's IK angles and, per
-    sample, whether the negative- and the positive-elbow solutions respect the joint limits."""
+def _unreachable(robot: AerialManipulator, k: int, t: NDArray, target: NDArray,
+                 pose: NDArray, ee: NDArray) -> UnreachableError:
     r_min, r_max = robot.reach_annulus()
+    shoulder = robot.body_to_world(pose[k], robot.mount)
+    r = float(np.hypot(*(target[k] - shoulder)))
+    if not r_min - 1e-9 <= r <= r_max + 1e-9:
+        why = (f"it is {r:.4f} m from the shoulder, outside the arm's reach "
+               f"[{r_min:.4f}, {r_max:.4f}] m")
+    else:
+        d = float(np.min(np.hypot(*(ee[k] - target[k]).T)))
+        why = (f"it is within reach ({r:.4f} m from the shoulder) but outside the joint "
+               f"limits; the nearest grid configuration is {d:.4f} m away")
+    return UnreachableError(
+        f"step {k} (t = {t[k]:.3f} s): target ({target[k][0]:.4f}, "
+        f"{target[k][1]:.4f}) m is unreachable from the base pose "
+        f"({pose[k][0]:.4f} m, {pose[k][1]:.4f} m, {pose[k][2]:.4f} rad): {why}")
+
+
+def _check_reachable(robot: AerialManipulator, target: NDArray, pose: NDArray, t: NDArray,
+                     ee: NDArray) -> tuple[NDArray, NDArray]:
+    """IK of every target sample from its base pose; returns the start's IK angles and, for a
+    2-joint arm, per sample whether the negative- and the positive-elbow solutions respect the
+    joint limits ((N, 0) for other arms)."""
+    if robot.n_arm != 2:
+        start, q = None, None
+        for k in range(t.size):  # chained: each sample's solution nearest the one before
+            try:
+                q = robot.ik(target[k], base=pose[k], q_ref=q)
+            except UnreachableError:
+                raise _unreachable(robot, k, t, target, pose, ee) from None
+            if k == 0:
+                start = q
+        return start, np.zeros((t.size, 0), dtype=bool)
     start = None
     branches = np.zeros((t.size, 2), dtype=bool)
     for k in range(t.size):
@@ -307,20 +556,7 @@ def _check_reachable(robot: AerialManipulator, target: NDArray, pose: NDArray, t
             for sol in robot.ik_solutions(target[k], base=pose[k]):
                 branches[k, int(sol[1] >= 0.0)] = True
         except UnreachableError:
-            shoulder = robot.body_to_world(pose[k], robot.mount)
-            r = float(np.hypot(*(target[k] - shoulder)))
-            if not r_min - 1e-9 <= r <= r_max + 1e-9:
-                why = (f"it is {r:.4f} m from the shoulder, outside the arm's reach "
-                       f"[{r_min:.4f}, {r_max:.4f}] m")
-            else:
-                d = float(np.min(np.hypot(*(ee[k] - target[k]).T)))
-                why = (f"it is within reach ({r:.4f} m from the shoulder) but outside the joint "
-                       f"limits; the nearest grid configuration is {d:.4f} m away")
-            raise UnreachableError(
-                f"step {k} (t = {t[k]:.3f} s): target ({target[k][0]:.4f}, "
-                f"{target[k][1]:.4f}) m is unreachable from the base pose "
-                f"({pose[k][0]:.4f} m, {pose[k][1]:.4f} m, {pose[k][2]:.4f} rad): {why}"
-            ) from None
+            raise _unreachable(robot, k, t, target, pose, ee) from None
         if k == 0:
             start = q
             first = robot.ik_solutions(target[0], base=pose[0])
@@ -337,88 +573,110 @@ def build_mdp(robot: AerialManipulator, target: Target, base: BaseTrajectory,
     """Tabulate the MDP of ``robot`` tracking ``target`` while the base flies ``base``.
 
     The base trajectory may come from anywhere (the planner, a CSV, a flight log); it is
-    sampled at the target's times and must cover them.
+    sampled at the target's times and must cover them. The size of every table of the run
+    (the MDP's, the learner's and the DP's, :func:`table_sizes`) is checked against
+    ``spec.memory_budget_gib`` before any is allocated.
 
     Parameters
     ----------
     robot
-        A 2-joint aerial manipulator.
+        An aerial manipulator with 1 to 5 arm joints.
     target
         EE target; its samples are the MDP's time steps.
     base
         The prescribed base motion.
     spec
-        Discretisation and reward (default :class:`MdpSpec`).
+        Discretisation, reward and memory budget (default :class:`MdpSpec`).
     chunk
-        Time steps per vectorised block when the torque mask is built (memory only).
+        Time steps per vectorised block when the torque mask is built (memory only; fewer
+        when a block's temporaries would pass 64 MiB).
 
     Raises
     ------
     LearningError
-        A robot that does not have two arm joints, a base trajectory that does not cover the
-        target, or a start state with no allowed action.
+        An arm of no or more than five joints, tables larger than the memory budget (one line:
+        the size needed and the largest bins that fit), a base trajectory that does not cover
+        the target, or a start state with no allowed action.
     UnreachableError
         When the target is unreachable from the base at some step; the message names the step,
         its time and the distance.
     """
     spec = spec if spec is not None else MdpSpec()
-    if robot.n_arm != 2:
-        raise LearningError(f"{robot.source}: the Q-learner is for a 2-joint arm, this one has "
-                            f"{robot.n_arm}")
+    _check_joints(robot)
     t = np.asarray(target.t, dtype=float)
     p = np.asarray(target.p, dtype=float)
+    na, n, nb = robot.n_arm, t.size, spec.bins
+    sizes = table_sizes(na, nb, n, chunk)
+    check_budget(sizes, spec.memory_budget_gib)
     pose, rate, acc = _sample_base(base, t)
-    n, nb = t.size, spec.bins
     K = n - 1
+    S = sizes.n_states
 
-    grid = np.linspace(robot.arm_lower, robot.arm_upper, nb).T  # (2, bins)
+    grid = np.linspace(robot.arm_lower, robot.arm_upper, nb).T  # (n, bins)
     width = (robot.arm_upper - robot.arm_lower) / (nb - 1)  # [rad]
-    ii, jj = np.meshgrid(np.arange(nb), np.arange(nb), indexing="ij")
-    ii, jj = ii.ravel(), jj.ravel()
-    angles = np.column_stack((grid[0, ii], grid[1, jj]))  # (S, 2)
+    idx = [i.ravel() for i in np.meshgrid(*[np.arange(nb)] * na, indexing="ij")]
+    angles = np.column_stack([grid[j, idx[j]] for j in range(na)])  # (S, n)
 
     ee_body = robot.ee_in_body_batch(angles)  # (S, 2)
-    ee = np.stack([robot.body_to_world(pose[k], ee_body) for k in range(n)])  # (N, S, 2)
+    ee = np.empty((n, S, 2))
+    reward = np.empty((n, S))
+    for k in range(n):
+        ee[k] = robot.body_to_world(pose[k], ee_body)
+    del ee_body
     start_angles, branches = _check_reachable(robot, p, pose, t, ee)
-    dist = np.hypot(ee[..., 0] - p[:, None, 0], ee[..., 1] - p[:, None, 1])
-    reward = step_reward(dist, spec.reward_shape, spec.reward_scale)
+    for k in range(n):
+        dist = np.hypot(ee[k, :, 0] - p[k, 0], ee[k, :, 1] - p[k, 1])
+        reward[k] = step_reward(dist, spec.reward_shape, spec.reward_scale)
 
     m = spec.action_step
-    steps = np.array(list(itertools.product((-m, 0, m), repeat=2)), dtype=np.int64)  # (9, 2)
-    offsets = steps[:, 0] * nb + steps[:, 1]
+    steps = np.array(list(itertools.product((-m, 0, m), repeat=na)),
+                     dtype=np.int64).reshape(-1, na)  # (A, n)
+    strides = nb ** np.arange(na - 1, -1, -1, dtype=np.int64)
+    offsets = steps @ strides
     dt = np.diff(t)
-    omega = steps[None, :, :] * width[None, None, :] / dt[:, None, None]  # (K, 9, 2)
+    omega = steps[None, :, :] * width[None, None, :] / dt[:, None, None]  # (K, A, n)
+    A = steps.shape[0]
 
     # joint limits: the next bin stays on the grid; velocity limits per step and action
-    ni = ii[:, None] + steps[None, :, 0]
-    nj = jj[:, None] + steps[None, :, 1]
-    on_grid = (ni >= 0) & (ni < nb) & (nj >= 0) & (nj < nb)  # (S, 9)
-    slow = np.all(np.abs(omega) <= robot.arm_velocity_limit * (1 + 1e-12), axis=2)  # (K, 9)
+    on_grid = np.ones((S, A), dtype=bool)
+    for j in range(na):
+        nxt = idx[j][:, None] + steps[None, :, j]
+        on_grid &= (nxt >= 0) & (nxt < nb)
+        del nxt
+    del idx
+    slow = np.all(np.abs(omega) <= robot.arm_velocity_limit * (1 + 1e-12), axis=2)  # (K, A)
 
     acc_coef, quad_coef = torque_coefficients(robot, angles)
     u = _specific_force(pose[:K], acc[:K])  # (K, 3)
-    w = np.concatenate((np.broadcast_to(rate[:K, None, 2:3], (K, 9, 1)), omega), axis=2)
-    prods = _products(w)  # (K, 9, 6)
+    w = np.concatenate((np.broadcast_to(rate[:K, None, 2:3], (K, A, 1)), omega), axis=2)
+    prods = _products(w)  # (K, A, P)
     limit = robot.arm_effort_limit * (1 + 1e-12)
-    mask = np.empty((K, angles.shape[0], 9), dtype=bool)
-    for k0 in range(0, K, chunk):
-        k1 = min(K, k0 + chunk)
-        tau = (np.einsum("sij,kj->ksi", acc_coef, u[k0:k1])[:, :, None, :]
-               + np.einsum("sij,kaj->ksai", quad_coef, prods[k0:k1]))
-        mask[k0:k1] = np.all(np.abs(tau) <= limit, axis=3)
-    mask &= on_grid[None]
+    mask = np.empty((K, S, A), dtype=bool)
+    mask[:] = on_grid[None]
     mask &= slow[:, None, :]
+    del on_grid
+    block = _tau_block(S, A, chunk)
+    for k0 in range(0, K, block):
+        k1 = min(K, k0 + block)
+        for j in range(na):  # one joint at a time keeps the temporaries at (block, S, A)
+            tau = np.einsum("sp,kap->ksa", quad_coef[:, j], prods[k0:k1])
+            tau += np.einsum("sc,kc->ks", acc_coef[:, j], u[k0:k1])[:, :, None]
+            np.abs(tau, out=tau)
+            mask[k0:k1] &= tau <= limit[j]
+            del tau
 
-    start = int(np.argmin(np.abs(grid[0] - start_angles[0])) * nb
-                + np.argmin(np.abs(grid[1] - start_angles[1])))
+    start = int(sum(np.argmin(np.abs(grid[j] - start_angles[j])) * strides[j]
+                    for j in range(na)))
     if not mask[0, start].any():
         raise LearningError(f"no action is allowed in the start state (angles "
                             f"{np.round(angles[start], 4).tolist()} rad at t = {t[0]:g} s): every "
                             f"one exceeds an effort, velocity or joint limit")
     h = hashlib.sha256()
     for arr in (np.array([nb, m, start, n]), t, reward, np.packbits(mask)):
-        h.update(np.ascontiguousarray(arr).tobytes())
+        h.update(np.ascontiguousarray(arr).data)
     h.update(spec.reward_shape.encode())
+    if na != 2:  # two joints keep the fingerprint they always had
+        h.update(np.array([na]).data)
     for arr in (t, p, pose, rate, acc, grid, angles, steps, offsets, omega, ee, reward, mask,
                 acc_coef, quad_coef, branches):
         arr.setflags(write=False)
@@ -427,8 +685,9 @@ def build_mdp(robot: AerialManipulator, target: Target, base: BaseTrajectory,
                   ee=ee, reward=reward, mask=mask, start=start, start_angles=start_angles,
                   effort_limit=robot.arm_effort_limit.copy(),
                   velocity_limit=robot.arm_velocity_limit.copy(), reach=robot.reach,
-                  ik_branches=branches,
-                  fingerprint=h.hexdigest(), _acc_coef=acc_coef, _quad_coef=quad_coef)
+                  ik_branches=branches, fingerprint=h.hexdigest(),
+                  joint_names=tuple(j.name for j in robot.arm_joints), sizes=sizes,
+                  _acc_coef=acc_coef, _quad_coef=quad_coef)
 
 
 # ---------------------------------------------------------------------- exact optimum
@@ -448,14 +707,19 @@ class DpSolution:
     """
 
     value: NDArray[np.float64]
-    policy: NDArray[np.int8]
+    policy: NDArray[np.int16]
     discount: float
     start_return: float
 
 
+def policy_dtype(n_actions: int) -> type:
+    """int8 up to 127 actions (1 to 4 joints), int16 beyond (5 joints: 243)."""
+    return np.int8 if n_actions <= 127 else np.int16
+
+
 def q_backup(mdp: ArmMdp, k: int, v_next: NDArray[np.float64],
              discount: float) -> NDArray[np.float64]:
-    """One Bellman backup: ``Q_k(s, a) = r(k+1, s') + discount V_k+1(s')`` (S, 9), -inf where
+    """One Bellman backup: ``Q_k(s, a) = r(k+1, s') + discount V_k+1(s')`` (S, A), -inf where
     masked."""
     nxt = np.clip(np.arange(mdp.n_states)[:, None] + mdp.offsets[None, :], 0, mdp.n_states - 1)
     q = mdp.reward[k + 1][nxt] + discount * v_next[nxt]
@@ -465,16 +729,20 @@ def q_backup(mdp: ArmMdp, k: int, v_next: NDArray[np.float64],
 def solve_dp(mdp: ArmMdp, discount: float) -> DpSolution:
     """Exact optimum of the MDP with ``discount`` in [0, 1] by backward dynamic programming.
 
+    Its tables (:attr:`TableSizes.dp_bytes`) are checked with the MDP's against the memory
+    budget before they are allocated.
+
     Raises
     ------
     LearningError
-        For a discount outside [0, 1].
+        For a discount outside [0, 1], or tables larger than the memory budget.
     """
     if not (isinstance(discount, int | float) and 0.0 <= discount <= 1.0):
         raise LearningError(f"discount must be in [0, 1], got {discount!r}")
+    check_budget(mdp.sizes, mdp.spec.memory_budget_gib, "the DP optimum", "dp_run_bytes")
     K, S = mdp.n_steps, mdp.n_states
     value = np.zeros((K + 1, S))
-    policy = np.full((K, S), -1, dtype=np.int8)
+    policy = np.full((K, S), -1, dtype=policy_dtype(mdp.n_actions))
     for k in range(K - 1, -1, -1):
         q = q_backup(mdp, k, value[k + 1], discount)
         best = np.argmax(q, axis=1)

@@ -37,9 +37,9 @@ class GridRollout:
     ----------
     t : ndarray (n,)            sample times [s]
     states : ndarray (n,)       flat grid states
-    q : ndarray (n, 2)          arm angles [rad]
+    q : ndarray (n, n_arm)      arm angles [rad]
     actions : ndarray (n-1,)    action indices
-    tau : ndarray (n-1, 2)      torques of the chosen actions [N m], the controller's output
+    tau : ndarray (n-1, n_arm)  torques of the chosen actions [N m], the controller's output
     ee : ndarray (n, 2)         EE world positions [m]
     target : ndarray (n, 2)     target positions [m]
     rewards : ndarray (n-1,)    rewards of the steps
@@ -77,7 +77,7 @@ def _rollout(mdp: ArmMdp, choose, discount: float) -> GridRollout:
     n = st.size
     idx = np.arange(n)
     rewards = mdp.reward[idx[1:], st[1:]]
-    tau = mdp.torque(idx[:-1], st[:-1], ac) if n > 1 else np.zeros((0, 2))
+    tau = mdp.torque(idx[:-1], st[:-1], ac) if n > 1 else np.zeros((0, mdp.n_arm))
     ee = mdp.ee[idx, st]
     tg = mdp.target[:n]
     metrics = tracking_metrics(ee, tg, mdp.reach,
@@ -114,10 +114,10 @@ class DynamicRollout:
     mode : str                  "open_loop" or "tracked" (computed-torque feedback)
     feedback_hz : float         natural frequency of the feedback [Hz] (0 for open loop)
     t : ndarray (n,)            control sample times [s]
-    q, qd : ndarray (n, 2)      arm angles [rad] and rates [rad/s] at the samples
+    q, qd : ndarray (n, n_arm)  arm angles [rad] and rates [rad/s] at the samples
     ee, target : ndarray (n, 2) EE and target [m]
     t_fine : ndarray (m,)       integration times [s]
-    tau_fine : ndarray (m, 2)   applied torques [N m] over [t_fine[i], t_fine[i] + h)
+    tau_fine : ndarray (m, n_arm)  applied torques [N m] over [t_fine[i], t_fine[i] + h)
     metrics : TrackingMetrics   of ee against target
     grid_deviation_rad : float  largest |q - grid motion| at the samples [rad]
     joint_limit_excess_rad : float  largest excursion beyond a joint limit [rad] (0: none)
@@ -152,7 +152,7 @@ class DynamicRollout:
                 "departs_at_s": None if np.isnan(self.departs_at_s) else self.departs_at_s,
                 "lost_at_s": None if np.isnan(self.lost_at_s) else self.lost_at_s,
                 "max_abs_tau_Nm": np.abs(self.tau_fine).max(axis=0).tolist()
-                if self.tau_fine.size else [0.0, 0.0]}
+                if self.tau_fine.size else [0.0] * self.q.shape[1]}
 
 
 def simulate_torques(robot: AerialManipulator, base: BaseTrajectory, mdp: ArmMdp,
@@ -177,7 +177,8 @@ def simulate_torques(robot: AerialManipulator, base: BaseTrajectory, mdp: ArmMdp
         raise ValueError(f"substeps must be >= 1, got {substeps}")
     n = grid.t.size
     K = n - 1
-    omega = (np.diff(grid.q, axis=0) / np.diff(grid.t)[:, None]) if K else np.zeros((0, 2))
+    na = mdp.n_arm
+    omega = (np.diff(grid.q, axis=0) / np.diff(grid.t)[:, None]) if K else np.zeros((0, na))
     frac = np.arange(substeps) / substeps
     t_fine = (grid.t[:-1, None] + np.diff(grid.t)[:, None] * frac[None, :]).ravel()
     b = base.at(t_fine)
@@ -188,9 +189,9 @@ def simulate_torques(robot: AerialManipulator, base: BaseTrajectory, mdp: ArmMdp
     kp, kd = wn * wn, 2.0 * wn
     lim = robot.arm_effort_limit
     qa = grid.q[0].copy()
-    va = omega[0].copy() if K else np.zeros(2)
+    va = omega[0].copy() if K else np.zeros(na)
     qs, vs = [qa.copy()], [va.copy()]
-    taus = np.empty((t_fine.size, 2))
+    taus = np.empty((t_fine.size, na))
     sat = 0
     lost, lost_at = False, np.nan
     qfull = np.zeros(robot.nq)
@@ -218,7 +219,7 @@ def simulate_torques(robot: AerialManipulator, base: BaseTrajectory, mdp: ArmMdp
                 over = np.maximum(qa - robot.arm_upper, robot.arm_lower - qa).max()
                 if not np.all(np.isfinite(qa)) or over > LOST_RAD:
                     lost = True  # freeze: the arm has left its joint range (it would tumble)
-                    qa, va = qs[-1].copy(), np.zeros(2)
+                    qa, va = qs[-1].copy(), np.zeros(na)
                     lost_at = float(grid.t[k])
             i += 1
         qs.append(qa.copy())

@@ -72,7 +72,8 @@ class TrainingReport:
             "avg_reward": g.metrics.avg_reward,
             "return": g.discounted_return,
             "complete": g.complete,
-            "max_abs_tau_Nm": np.abs(g.tau).max(axis=0).tolist() if g.tau.size else [0, 0],
+            "max_abs_tau_Nm": (np.abs(g.tau).max(axis=0).tolist() if g.tau.size
+                               else [0] * m.n_arm),
             "dp_return": self.dp.start_return,
             "dp_rmse_m": d.metrics.rmse_m,
             "dp_ade_m": d.metrics.ade_m,

@@ -20,6 +20,7 @@ import numpy as np
 
 from planners.trajectory import BaseTrajectory
 from uavarm.control.qlearning.learn import LearnSettings, paper_learning
+from uavarm.control.qlearning.mdp import check_budget, table_sizes
 from uavarm.errors import LearningError
 from uavarm.scenario import Scenario
 
@@ -120,7 +121,9 @@ def run_sweep(scenario: Scenario, base: BaseTrajectory, *, seeds: int = 5, worke
     Raises
     ------
     LearningError
-        For seeds or workers < 1 or an unknown mode.
+        For seeds or workers < 1, an unknown mode, or a cell whose tables do not fit the
+        ``[learning]`` memory budget (checked for every cell before any run starts; the budget
+        bounds one run, and ``workers`` runs go at once).
     """
     if seeds < 1 or workers < 1:
         raise LearningError(f"seeds and workers must be >= 1, got {seeds} and {workers}")
@@ -134,9 +137,13 @@ def run_sweep(scenario: Scenario, base: BaseTrajectory, *, seeds: int = 5, worke
         base_kw["initial_q"] = initial_q
     LearnSettings(**base_kw)  # validate before spawning anything
     cells = table_one_cells()
+    n_arm = scenario.load_robot().n_arm
+    n_samples = scenario.build_target().t.size
     jobs = []
     for cell in cells:
         bins = max(2, int(round(scenario.learning.bins * cell.bins_factor)))
+        check_budget(table_sizes(n_arm, bins, n_samples), scenario.learning.memory_budget_gib,
+                     f"Table I cell '{cell.name}'")
         kw = dict(base_kw, learning_rate=cell.learning_rate, discount=cell.discount)
         for i in range(seeds):
             jobs.append((scenario, base, cell, bins, scenario.seed + i, kw))
