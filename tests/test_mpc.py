@@ -16,8 +16,11 @@ from uavarm.cli import main
 from uavarm.control.mpc import ArmMpc, MpcArm, MpcError, MpcSettings, c_compiler
 from uavarm.experiments import COMPARE_CONDITIONS, compare_controllers
 from uavarm.metrics import rmse
+from uavarm.model import AerialManipulator
+from uavarm.robots import load_robot
 from uavarm.scenario import load_scenario
 from uavarm.sim import SimSettings, simulate
+from uavarm.urdf_gen import VariantParameters, to_urdf
 
 TARGET = targets.polyline([[0.0, 2.4], [1.2, 2.7], [2.4, 2.4]], 10.0, 0.05)
 OFF = MpcSettings(codegen="off")
@@ -218,6 +221,20 @@ def test_compiled_solver_equals_the_uncompiled_and_is_cached(default_robot, tmp_
     again = ArmMpc(default_robot, TARGET, base, replace(small, codegen="on"))
     assert again.compiled and again.codegen_note.startswith("loaded")
     assert len(list((tmp_path / "mpc").glob("*.so"))) == 1
+    # another robot compiles its own library, named after it, and it solves as uncompiled
+    robot3 = load_robot("quadrotor_3link")
+    q3 = robot3.ik(TARGET.p[0], base=(b.x, b.z, b.pitch))
+    out3 = {}
+    for mode in ("on", "off"):
+        mpc = ArmMpc(robot3, TARGET, base, replace(small, codegen=mode))
+        assert mpc.compiled == (mode == "on"), mpc.codegen_note
+        assert mode == "off" or mpc.codegen_note.startswith("compiled")
+        out3[mode] = [mpc.step(k * 0.05, q3 + 0.01 * k, np.zeros(3)) for k in range(3)]
+    np.testing.assert_allclose(out3["on"], out3["off"], atol=1e-7)
+    names = sorted(p.name for p in (tmp_path / "mpc").glob("*.so"))
+    assert len(names) == 2
+    assert names[0].startswith("arm_mpc_quadrotor_2link_2j_")
+    assert names[1].startswith("arm_mpc_quadrotor_3link_3j_")
 
 
 SHORT = """name = "short"
@@ -248,3 +265,94 @@ def test_track_cli_runs_the_mpc(tmp_path, capsys, monkeypatch, extra):
     assert main(["track", str(sc), "--controller", "mpc", "--base-trajectory", str(csv),
                  "--quiet", *extra]) == 0
     assert "mpc: " in capsys.readouterr().out
+
+
+# ------------------------------------------------------------------ arms of other lengths
+@pytest.fixture(scope="module")
+def robot3():
+    return load_robot("quadrotor_3link")
+
+
+def test_three_joints_inputs_and_start(robot3):
+    base = _base(TARGET)
+    arm = MpcArm(robot3, TARGET, base, replace(OFF, horizon=3), q_ref=np.zeros(3))
+    b = base.at(0.0)
+    np.testing.assert_allclose(robot3.ee_position(robot3.configuration(
+        (b.x, b.z, b.pitch), arm.initial_arm)), TARGET.p[0], atol=1e-9)
+    assert robot3.within_limits(arm.initial_arm)
+    with pytest.raises(MpcError, match="q_arm must have 3"):
+        arm.mpc.step(0.0, np.zeros(2), np.zeros(3))
+    with pytest.raises(MpcError, match="q_ref must have 3"):
+        MpcArm(robot3, TARGET, base, replace(OFF, horizon=3), q_ref=np.zeros(2))
+    tau = arm.mpc.step(0.0, arm.initial_arm, np.zeros(3))
+    assert tau.shape == (3,) and np.asarray(arm.mpc._plan_tau).shape == (3, 3)
+
+
+# measured on 2 s: RMSE 1.7 um prescribed, 2.2 um free; iterations: median 5, at most 6
+@pytest.mark.parametrize("mode", ["prescribed", "free"])
+def test_three_joints_track_within_limits_and_few_iterations(robot3, mode):
+    base = _base(TARGET)
+    arm = MpcArm(robot3, TARGET, base, OFF)
+    res = simulate(robot3, base, TARGET, arm, SimSettings(base_mode=mode), duration=2.0)
+    assert res.completed and not arm.mpc.stats.fallbacks
+    assert res.metrics.rmse_m <= 1e-5
+    assert np.all(np.abs(res.tau_arm) <= robot3.arm_effort_limit + 1e-9)
+    assert np.all(res.q[:, 3:] >= robot3.arm_lower - 1e-6)
+    assert np.all(res.q[:, 3:] <= robot3.arm_upper + 1e-6)
+    assert np.median(arm.mpc.stats.iterations) <= 6 and max(arm.mpc.stats.iterations) <= 10
+
+
+def test_redundant_arm_without_the_self_motion_damping_drifts(robot3):
+    """With a 2-joint arm's small velocity weight the 3-joint arm drifts along its self-motion
+    and the solver needs more iterations; w_v_redundant keeps the posture (measured over 1.5 s:
+    a joint moved by 1.17 rad against 0.016 rad, 12.3 iterations a step against 5.0)."""
+    base = _base(TARGET)
+    runs = {}
+    for w in (MpcSettings.w_v, MpcSettings.w_v_redundant):
+        arm = MpcArm(robot3, TARGET, base, replace(OFF, w_v_redundant=w))
+        res = simulate(robot3, base, TARGET, arm, SimSettings(base_mode="prescribed"),
+                       duration=1.5)
+        assert res.completed
+        runs[w] = (np.abs(res.q[-1, 3:] - res.q[0, 3:]).max(),
+                   np.mean(arm.mpc.stats.iterations))
+    (drift_small, it_small), (drift, it) = runs[MpcSettings.w_v], runs[MpcSettings.w_v_redundant]
+    assert drift < 0.1 * drift_small and it < 0.6 * it_small, runs
+
+
+def test_the_redundant_velocity_weight_leaves_two_joints_unchanged(default_robot):
+    base = _base(TARGET)
+    b = base.at(0.0)
+    q0 = default_robot.ik(TARGET.p[0], base=(b.x, b.z, b.pitch), branch="positive")
+    out = []
+    for w in (MpcSettings.w_v_redundant, 5.0):
+        mpc = ArmMpc(default_robot, TARGET, base, replace(OFF, horizon=5, w_v_redundant=w))
+        out.append([mpc.step(k * 0.05, q0 + 0.01 * k, np.zeros(2)) for k in range(3)])
+    np.testing.assert_array_equal(out[0], out[1])
+
+
+@pytest.mark.parametrize("n", [1, 4])
+def test_generated_arms_of_other_lengths_plan_within_limits(n):
+    """Arms of 1 and 4 joints: the MPC builds and steps (a 1-joint arm cannot follow the
+    moving target; a 4-joint one does on a prescribed base)."""
+    robot = AerialManipulator.from_xml(to_urdf(VariantParameters().with_links(n)))
+    base = _base(TARGET)
+    b = base.at(0.0)
+    pose = (b.x, b.z, b.pitch)
+    mpc = ArmMpc(robot, TARGET, base, replace(OFF, horizon=4))
+    q0 = robot.ik(TARGET.p[0], base=pose)
+    tau = [mpc.step(k * 0.05, q0, np.zeros(n)) for k in range(2)]
+    assert all(t.shape == (n,) for t in tau) and not mpc.stats.fallbacks
+    assert np.all(np.abs(tau) <= robot.arm_effort_limit + 1e-12)
+
+
+def test_track_cli_runs_the_mpc_on_the_three_joint_variant(tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("UAVARM_MPC_CODEGEN", "off")
+    sc = tmp_path / "short3.toml"
+    sc.write_text('robot = "quadrotor_3link"\n' + SHORT)
+    target = load_scenario(sc).build_target()
+    csv = _base(target).to_csv(tmp_path / "base.csv")
+    assert main(["track", str(sc), "--controller", "mpc", "--base-trajectory", str(csv),
+                 "--json", "--quiet"]) == 0
+    f = json.loads(capsys.readouterr().out)
+    assert f["completed"] and len(f["max_abs_tau_Nm"]) == 3, f["events"]
+    assert f["rmse_m"] < 1e-4 and f["controller"]["fallbacks"] == 0

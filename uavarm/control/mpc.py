@@ -19,7 +19,13 @@ model (:mod:`uavarm.control.symbolic`). Two transcriptions:
 
 Cost: the squared EE-target distance at every knot, the torque effort, the torque change from
 one knot to the next (the first knot against the torque being applied), a small velocity term
-and a terminal EE term; constraints: the URDF's joint and effort limits.
+and a terminal EE term; constraints: the URDF's joint and effort limits. The arm may have any
+number of joints; with three or more it is redundant for the EE's two coordinates, and the
+motions that leave the EE in place (self-motion) cost only torque. Under the small velocity
+weight of a 2-joint arm such an arm then drifts along its self-motion toward where gravity
+costs least (a joint limit, in our runs), and the solver, on a cost almost flat along it,
+needs two to three times the iterations; the larger velocity weight ``w_v_redundant`` damps
+the self-motion and keeps both (measured figures: docs/concepts/mpc.md).
 
 **The base over the horizon.** With the base prescribed the plan is the base motion. With the
 base free (the thrusts move it and the arm's reaction disturbs it) the base the controller is
@@ -65,15 +71,13 @@ C compiler is found (``codegen="auto"``, unless the environment variable
 ``UAVARM_MPC_CODEGEN`` is ``off``; the test suite sets it), the NLP's functions (objective,
 constraints, their derivatives and the Hessian; each stage function generated once) are
 generated as C, compiled once with ``-O2`` and cached on disk under the hash of the source
-(``$UAVARM_CACHE`` or ``~/.cache/uavarm``), so a second process loads the shared library at
-once; without a compiler, or if compiling fails, the same problem is solved on CasADi's
-expanded SX virtual machine (about 2.5x slower per step). ``benchmarks/mpc.py`` on this 2-core
-machine (horizon 20, RK4, tol 1e-8, the forward formulation compiled): 0.93 ms median per
-step (p95 1.2 ms), of which 0.63 ms inside Fatrop, in 4 iterations, 27x faster than the
-reference, with the reference's RMSE (2.3 um); before the Gauss-Newton Hessian and the single
-CasADi call it took 1.8 ms (1.2 ms in Fatrop). :func:`reference_opti_ipopt` is the
-straightforward formulation (Opti + IPOPT, MX, no expansion, cold start) that
-``benchmarks/mpc.py`` measures against.
+and of the robot (its name and planar parameters; the file is named after the robot and its
+number of joints, so variants never share one) in ``$UAVARM_CACHE`` or ``~/.cache/uavarm``,
+so a second process loads the shared library at once; without a compiler, or if compiling
+fails, the same problem is solved on CasADi's expanded SX virtual machine (slower per step).
+:func:`reference_opti_ipopt` is the straightforward formulation (Opti + IPOPT, MX, no
+expansion, cold start) that ``benchmarks/mpc.py`` measures against; the measured step times
+are in docs/concepts/mpc.md.
 
 **Failures.** A solver failure (infeasible, iteration limit, an exception inside the solver)
 never raises: the step applies the torque of the last feasible plan at the current knot (the
@@ -88,6 +92,7 @@ import hashlib
 import logging
 import math
 import os
+import re
 import shutil
 import subprocess
 import tempfile
@@ -100,7 +105,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from planners.trajectory import BaseTrajectory
-from uavarm.control.symbolic import SymbolicDynamics
+from uavarm.control.symbolic import PlanarArmModel, SymbolicDynamics
 from uavarm.control.thrust import BaseGains
 from uavarm.errors import UavarmError
 from uavarm.model import N_BASE, AerialManipulator
@@ -143,6 +148,10 @@ class MpcSettings:
     # 0 drops it and the tau_prev state
     w_dtau: float = 1.0
     w_v: float = 1.0e-3  # [s^2/rad^2] joint velocities
+    # [s^2/rad^2] joint velocities of an arm of three or more joints, in place of w_v: such an
+    # arm is redundant for the planar EE target, and this weight damps the self-motion the EE
+    # cost leaves free (module docstring)
+    w_v_redundant: float = 0.1
     solver: str = "fatrop"  # fatrop | ipopt
     formulation: str = "forward"  # forward: torques in | inverse: accelerations in (RNEA)
     integrator: str = "rk4"  # rk4 | midpoint (forward formulation)
@@ -164,8 +173,8 @@ class MpcSettings:
             raise MpcError(f"mpc: horizon must be an integer >= 1, got {self.horizon!r}")
         if not (isinstance(self.dt, int | float) and math.isfinite(self.dt) and self.dt > 0.0):
             raise MpcError(f"mpc: dt must be > 0 s, got {self.dt!r}")
-        for name in ("w_ee", "w_terminal", "w_tau", "w_dtau", "w_v", "base_position_hz",
-                     "base_pitch_hz"):
+        for name in ("w_ee", "w_terminal", "w_tau", "w_dtau", "w_v", "w_v_redundant",
+                     "base_position_hz", "base_pitch_hz"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0.0):
                 raise MpcError(f"mpc: {name} must be >= 0, got {v!r}")
@@ -234,6 +243,7 @@ def _transcribe(opti: ca.Opti, X: list, U: list, robot: AerialManipulator,
     lo, hi = robot.arm_lower, robot.arm_upper
     eff = robot.arm_effort_limit
     F = _integrator(sym, n, s.dt, s.integrator) if s.formulation == "forward" else None
+    w_v = s.w_v if n <= 2 else s.w_v_redundant
     terms = []  # (weight, residual)
     torques = []
     for k in range(N):
@@ -257,7 +267,7 @@ def _transcribe(opti: ca.Opti, X: list, U: list, robot: AerialManipulator,
         if k > 0:
             opti.subject_to(opti.bounded(lo, q, hi))
         ee = sym.ee(ca.vertcat(B[0:3, 2 * k], q))
-        terms += [(s.w_ee, ee - P[:, k]), (s.w_tau, tau), (s.w_v, v)]
+        terms += [(s.w_ee, ee - P[:, k]), (s.w_tau, tau), (w_v, v)]
     opti.subject_to(opti.bounded(lo, X[N][:n], hi))
     ee_N = sym.ee(ca.vertcat(B[0:3, 2 * N], X[N][:n]))
     terms.append((s.w_terminal, ee_N - P[:, N]))
@@ -337,9 +347,20 @@ def c_compiler() -> str | None:
     return None
 
 
-def _compile_nlp(solver: ca.Function, own: tuple[ca.Function, ...] = ()
-                 ) -> tuple[Path | None, str]:
-    """C of an nlpsol's functions, compiled to a shared library cached under the source's hash.
+def _robot_tag(robot: AerialManipulator) -> tuple[str, bytes]:
+    """What the compiled solver's cache key says of the robot: a readable part for the file
+    name (the robot's name, made file-safe, and its number of arm joints) and the bytes that
+    enter the hash (the name and the planar parameters the twin is built from), so that two
+    variants never share a library."""
+    name = re.sub(r"[^A-Za-z0-9_-]+", "_", robot.name)[:40] or "robot"
+    planar = PlanarArmModel.from_robot(robot)
+    return f"{name}_{robot.n_arm}j", f"{robot.name}\n{planar!r}".encode()
+
+
+def _compile_nlp(solver: ca.Function, own: tuple[ca.Function, ...] = (),
+                 robot: tuple[str, bytes] = ("robot", b"")) -> tuple[Path | None, str]:
+    """C of an nlpsol's functions, compiled to a shared library cached under the hash of the
+    source, the compiler flags, CasADi's version and the robot (``robot``: :func:`_robot_tag`).
 
     Returns (path of the library or None, a one-line note of what happened).
     """
@@ -356,8 +377,10 @@ def _compile_nlp(solver: ca.Function, own: tuple[ca.Function, ...] = ()
             cg.add(f)
         src = Path(cg.generate(tmp + os.sep))
         text = src.read_bytes()
-        key = hashlib.sha256(text + " ".join(_CFLAGS).encode() + ca.__version__.encode())
-        lib = cache_dir() / "mpc" / f"arm_mpc_{key.hexdigest()[:24]}.so"
+        tag, identity = robot
+        key = hashlib.sha256(text + " ".join(_CFLAGS).encode() + ca.__version__.encode()
+                             + identity)
+        lib = cache_dir() / "mpc" / f"arm_mpc_{tag}_{key.hexdigest()[:24]}.so"
         if lib.exists():
             return lib, f"loaded {lib}"
         out = Path(tmp) / "arm_mpc_nlp.so"
@@ -466,7 +489,7 @@ class ArmMpc:
             self.codegen_note = "codegen off ($UAVARM_MPC_CODEGEN)"
         elif s.codegen in ("auto", "on"):
             lib, self.codegen_note = _compile_nlp(ca.nlpsol("arm_mpc", s.solver, nlp, opts),
-                                                  own)
+                                                  own, _robot_tag(robot))
             if lib is not None:
                 try:
                     solver = ca.nlpsol("arm_mpc", s.solver, str(lib), opts)
@@ -714,20 +737,37 @@ class MpcArm:
     ArmController`): ``step(t, q_arm, v_arm, base)`` with ``base`` the told base state
     (x, z, pitch, and rates).
 
-    The arm starts on the IK of the first target sample from the planned base, on ``branch``
-    (``"positive"``, ``"negative"`` or ``"any"``: the elbow branch the feasible region kept).
+    The arm starts on the IK of the first target sample from the planned base
+    (:attr:`initial_arm`): a 2-joint arm on ``branch`` (``"positive"``, ``"negative"`` or
+    ``"any"``: the elbow branch the feasible region kept), an arm of any other number of joints
+    on the solution nearest ``q_ref`` (n_arm,) [rad] (default: the IK's, the straight arm);
+    ``branch`` is then not used.
+
+    Raises
+    ------
+    MpcError
+        For an unknown branch, or a ``q_ref`` of the wrong size or not finite.
+    UnreachableError
+        When the first target sample is out of the arm's reach from the planned base.
     """
 
     name = "mpc"
 
     def __init__(self, robot: AerialManipulator, target: Target, base: BaseTrajectory,
-                 settings: MpcSettings | None = None, branch: str = "positive") -> None:
+                 settings: MpcSettings | None = None, branch: str = "positive",
+                 q_ref: NDArray[np.float64] | None = None) -> None:
         if branch not in ("positive", "negative", "any"):
             raise MpcError(f"mpc: branch must be positive, negative or any, got {branch!r}")
+        if q_ref is not None:
+            q_ref = _check_vector("q_ref", q_ref, robot.n_arm)
         self.mpc = ArmMpc(robot, target, base, settings)
         b = base.at(float(target.t[0]))
-        self.initial_arm = robot.ik(target.p[0], base=(b.x, b.z, b.pitch),
-                                    branch=None if branch == "any" else branch)
+        pose = (b.x, b.z, b.pitch)
+        if robot.n_arm == 2:
+            self.initial_arm = robot.ik(target.p[0], base=pose,
+                                        branch=None if branch == "any" else branch, q_ref=q_ref)
+        else:
+            self.initial_arm = robot.ik(target.p[0], base=pose, q_ref=q_ref)
 
     def reset(self) -> None:
         self.mpc.reset()
