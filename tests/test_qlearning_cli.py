@@ -156,3 +156,50 @@ def test_sweep_rows(task, capsys):
     base = rows[0]
     assert (base["paper_rmse_m"], base["paper_avg_reward"]) == (0.08, 7.93)
     assert all(r["return_gap_pct_mean"] >= -1e-9 for r in rows)
+
+
+def test_bins_beyond_the_memory_budget_exit_2_with_one_line(task, capsys):
+    from uavarm.control.qlearning.mdp import GIB, largest_bins, table_sizes
+
+    sc, csv, tmp = task
+    code, out, err = run(capsys, "train", sc, "--base", csv, "--out", str(tmp / "o"),
+                         "--bins", "100000")
+    assert code == 2 and out == "" and err.count("\n") == 1
+    fit = largest_bins(2, 21, 2 * GIB)  # the tiny target's 21 samples, the default budget
+    need = table_sizes(2, 100000, 21).total_bytes / GIB  # about 3.3e4 GiB
+    assert f"needs {need:.3g} GiB of tables, more than the memory budget of 2 GiB" in err, err
+    assert f"at most {fit} bins per joint fit" in err
+    assert not (tmp / "o").exists()
+
+
+def test_the_budget_is_a_scenario_key(task, capsys, tmp_path):
+    _, csv, _ = task
+    small = tmp_path / "small.toml"
+    small.write_text(SCENARIO + "memory_budget_gib = 0.0004\n")
+    code, _, err = run(capsys, "train", str(small), "--base", csv, "--out", str(tmp_path / "o"))
+    assert code == 2 and err.count("\n") == 1
+    assert "more than the memory budget of 0.0004 GiB" in err and "at most 10 bins" in err, err
+    # the sweep checks every cell before it runs any
+    code, _, err = run(capsys, "sweep", str(small), "--base", csv, "--workers", "1")
+    assert code == 2 and err.count("\n") == 1 and "Table I cell 'baseline'" in err, err
+    bad = tmp_path / "bad.toml"
+    bad.write_text(SCENARIO + "memory_budget_gib = 0\n")
+    code, _, err = run(capsys, "train", str(bad), "--base", csv, "--out", str(tmp_path / "o"))
+    assert code == 2 and "memory_budget_gib" in err
+
+
+def test_train_a_3_joint_arm(task, capsys, tmp_path):
+    _, csv, _ = task
+    three = tmp_path / "three.toml"
+    three.write_text('robot = "quadrotor_3link"\n' + SCENARIO.replace("bins = 15", "bins = 9"))
+    code, out, _ = run(capsys, "train", str(three), "--base", csv, "--out", str(tmp_path / "o"),
+                       "--json")
+    assert code == 0
+    fig = json.loads(out)
+    assert fig["mdp"]["states_per_step"] == 729 and fig["mdp"]["actions"] == 27
+    assert fig["dp_return"] >= fig["return"] - 1e-9 and len(fig["max_abs_tau_Nm"]) == 3
+    rows = (tmp_path / "o" / "rollout.csv").read_text().splitlines()
+    assert rows[0] == ("t,q_shoulder,q_elbow,q_wrist,tau_shoulder,tau_elbow,tau_wrist,ee_x,"
+                       "ee_z,target_x,target_z")
+    with np.load(tmp_path / "o" / "qtable.npz") as z:
+        assert z["q"].shape == (20, 729, 27)

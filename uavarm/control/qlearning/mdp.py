@@ -145,13 +145,16 @@ def _tau_block(n_states: int, n_actions: int, chunk: int) -> int:
 
 @dataclass(frozen=True)
 class TableSizes:
-    """Bytes a Q-learning run's tables take at their peak, from the sizes alone.
+    """Bytes a Q-learning run's tables take, from the sizes alone (nothing is allocated).
 
-    ``mdp_bytes``: the tabulated MDP (mask K x S x A bools, EE positions, rewards, torque
-    coefficients) and the temporaries of its build; ``learner_bytes``: the Q-table (float64),
-    the visit counts (uint16), the allowed-action bit sets and the per-step temporaries of the
-    initial Q and the greedy policy; ``dp_bytes``: the DP's value (float64) and policy (int8)
-    tables and one backup's temporaries. Python integers: no overflow however large.
+    ``mdp_bytes``: what the tabulated MDP keeps (mask K x S x A bools, EE positions, rewards,
+    torque coefficients, joint rates); ``build_bytes``: the temporaries of its build (a block of
+    torques, the on-grid test), gone once it is built; ``learner_bytes``: the Q-table (float64)
+    and visit counts (uint16), with the allowed-action bit sets and the per-step temporaries of
+    the initial Q and the greedy policy; ``dp_bytes``: the DP's value (float64) and policy
+    tables and one backup's temporaries. A run holds the MDP throughout, its build temporaries
+    first, then the learner's tables and, while they are kept, the DP's: its peak is
+    :attr:`total_bytes`. Python integers: no overflow however large.
     """
 
     n_arm: int  # [-] arm joints
@@ -160,13 +163,14 @@ class TableSizes:
     n_states: int  # [-] S = bins^n per step
     n_actions: int  # [-] A = 3^n
     mdp_bytes: int  # [bytes]
+    build_bytes: int  # [bytes]
     learner_bytes: int  # [bytes]
     dp_bytes: int  # [bytes]
 
     @property
     def total_bytes(self) -> int:
-        """Everything a training run holds at once, DP optimum included [bytes]."""
-        return self.mdp_bytes + self.learner_bytes + self.dp_bytes
+        """The peak of a training run, DP optimum included [bytes]."""
+        return self.mdp_bytes + max(self.build_bytes, self.learner_bytes + self.dp_bytes)
 
     @property
     def learner_run_bytes(self) -> int:
@@ -188,29 +192,32 @@ class TableSizes:
         return {"n_arm": self.n_arm, "bins": self.bins, "n_samples": self.n_samples,
                 "n_states": self.n_states, "n_actions": self.n_actions,
                 "q_entries": self.q_entries, "mdp_bytes": self.mdp_bytes,
-                "learner_bytes": self.learner_bytes, "dp_bytes": self.dp_bytes,
-                "total_bytes": self.total_bytes}
+                "build_bytes": self.build_bytes, "learner_bytes": self.learner_bytes,
+                "dp_bytes": self.dp_bytes, "total_bytes": self.total_bytes}
 
 
 def table_sizes(n_arm: int, bins: int, n_samples: int, chunk: int = 16) -> TableSizes:
     """The bytes of every table of a run with ``n_arm`` joints, ``bins`` bins per joint and
-    ``n_samples`` target samples (see :class:`TableSizes`); nothing is allocated."""
+    ``n_samples`` target samples (see :class:`TableSizes`); ``chunk`` as in
+    :func:`build_mdp`."""
     n, N = int(n_arm), int(n_samples)
     K, S, A, P = N - 1, int(bins) ** n, 3 ** n, n_products(n)
     words, word_bytes = mask_words(A)
-    mdp = (16 * n * S  # grid indices and angles
-           + 16 * N * S + 32 * S  # EE table, the body-frame EE and one step's world points
-           + 8 * N * S + 32 * S  # rewards and one step's distances
+    packed = -(-K * S * A // 8)  # the mask as bits
+    mdp = (8 * n * S  # angles
+           + 16 * N * S + 8 * N * S  # EE positions and rewards
            + 8 * n * (3 + P) * S  # torque coefficients
-           + K * S * A + -(-K * S * A // 8)  # the mask, packed once for the fingerprint
-           + 3 * S * A  # on-grid test
-           + 8 * K * A * (n + P + 1)  # joint rates and their products
-           + 9 * _tau_block(S, A, chunk) * S * A)  # torque temporaries of a block
+           + K * S * A  # the mask
+           + 8 * K * A * (n + P + 1))  # joint rates and their products
+    build = (8 * n * S + 80 * S  # grid indices, body-frame EE, one step's distances
+             + 3 * S * A  # on-grid test
+             + 9 * _tau_block(S, A, chunk) * S * A  # torques of a block of steps
+             + packed)  # the fingerprint's packing
     learner = (10 * K * S * A  # Q (float64) and visits (uint16)
-               + word_bytes * words * K * S + -(-K * S * A // 8)  # bit sets and their packing
+               + word_bytes * words * K * S + packed  # bit sets and their packing
                + K * S + 32 * S * A)  # greedy policy (int8), per-step temporaries
-    dp = 8 * (K + 1) * S + K * S + 40 * S * A
-    return TableSizes(n, int(bins), N, S, A, mdp, learner, dp)
+    dp = 8 * (K + 1) * S + 2 * K * S + 40 * S * A
+    return TableSizes(n, int(bins), N, S, A, mdp, build, learner, dp)
 
 
 def largest_bins(n_arm: int, n_samples: int, budget_bytes: int,
