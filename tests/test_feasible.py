@@ -9,7 +9,7 @@ import pytest
 import shapely
 
 from uavarm import targets
-from uavarm.errors import FeasibilityError, ModelError
+from uavarm.errors import FeasibilityError, UnreachableError
 from uavarm.feasible import ArmWorkspace, FeasibleRegion
 from uavarm.model import AerialManipulator
 from uavarm.urdf_gen import VariantParameters, to_urdf
@@ -24,6 +24,8 @@ def _region(robot, **kw):
 def test_membership_agrees_with_ik_on_random_points(robot):
     """Every shipped variant (arm above or below): region contains b iff IK reaches p(t) - b."""
     reg = _region(robot, z_min=-10.0)
+    # 2 joints: W's border traced exactly; 3+: a joint grid rasterised on 5 mm cells
+    band = 3 * reg.workspace.grid_step if robot.n_arm == 2 else 0.015
     rng = np.random.default_rng(20)
     x0, x1, z0, z1 = reg.bounds
     checked = 0
@@ -31,9 +33,13 @@ def test_membership_agrees_with_ik_on_random_points(robot):
         t = rng.uniform(0.0, 10.0)
         b = rng.uniform([x0, z0], [x1, z1])
         m = reg.margin(t, *b)
-        if abs(m) < 3 * reg.workspace.grid_step:
+        if abs(m) < band:
             continue  # the signed-distance grid is accurate to about one cell
-        reachable = len(robot.ik_solutions(TARGET.position_at(t) - b)) > 0
+        try:
+            robot.ik(TARGET.position_at(t) - b)
+            reachable = True
+        except UnreachableError:
+            reachable = False
         assert (m > 0) == reachable, (t, b, m)
         checked += 1
     assert checked > 2500
@@ -97,12 +103,27 @@ def test_unreachable_sample_is_named(default_robot):
         FeasibleRegion.from_robot(default_robot, low, z_min=0.5)
 
 
-def test_three_link_arm_is_refused():
-    p = VariantParameters(link_lengths=(0.4, 0.3, 0.2), link_masses=(0.2, 0.15, 0.1),
-                          joint_lower=(-1, -1, -1), joint_upper=(1, 1, 1),
-                          effort_limits=(6, 3, 2), velocity_limits=(5, 5, 5))
-    with pytest.raises(ModelError, match="2-joint"):
-        ArmWorkspace.from_robot(AerialManipulator.from_xml(to_urdf(p)))
+@pytest.mark.parametrize("n", [1, 3, 4])
+def test_sampled_workspace_holds_every_configuration_and_nothing_beyond_reach(n):
+    """Arms of 1, 3 and 4 joints: every EE position of random configurations (within the hover
+    moment limit) is inside W up to the raster's accuracy; nothing beyond the reach is."""
+    p = VariantParameters(link_lengths=(0.4, 0.3, 0.2, 0.1)[:n],
+                          link_masses=(0.2, 0.15, 0.1, 0.05)[:n],
+                          joint_lower=(-1, -1, -1, -1)[:n], joint_upper=(1, 1, 1, 1)[:n],
+                          effort_limits=(6, 3, 2, 1)[:n], velocity_limits=(5, 5, 5, 5)[:n])
+    r = AerialManipulator.from_xml(to_urdf(p))
+    limit = 0.5 * r.hover_moment_budget()
+    ws = ArmWorkspace.from_robot(r, max_hover_moment=limit)
+    rng = np.random.default_rng(22)
+    q = rng.uniform(r.arm_lower, r.arm_upper, size=(4000, n))
+    q = q[np.abs(r.hover_pitch_moment(q)) <= limit]
+    assert len(q) > 500
+    assert ws.signed_distance(r.ee_in_body_batch(q)).min() > -0.01  # [m] about two cells
+    ang = rng.uniform(0, 2 * np.pi, 500)
+    beyond = r.mount + (r.reach + 0.02) * np.column_stack((np.cos(ang), np.sin(ang)))
+    assert ws.signed_distance(beyond).max() < 0.0
+    # the moment limit removes configurations: W without it is larger
+    assert ArmWorkspace.from_robot(r).polygon.area > ws.polygon.area
 
 
 @pytest.mark.parametrize("elbow", ["positive", "negative"])

@@ -71,6 +71,53 @@ def _moment_limited(robot: AerialManipulator, r1: tuple[float, float], r2: tuple
     return polys
 
 
+def _sampled_workspace(robot: AerialManipulator, max_moment: float | None, samples: float,
+                       cell: float) -> shapely.Geometry:
+    """W of an arm of 1 or 3+ joints (body frame): the image of a joint grid of about
+    ``samples`` configurations (those within ``max_moment`` [N m] of hover pitch moment, if
+    given), rasterised on cells of ``cell`` [m], closed over the sampling's gaps and traced as
+    the zero contour (contourpy). Accurate to about ``cell``."""
+    import contourpy
+    from scipy import ndimage
+
+    lo, hi = robot.arm_lower, robot.arm_upper
+    per = max(3, int(round(samples ** (1.0 / robot.n_arm))))
+    axes = [np.linspace(a, b, per) for a, b in zip(lo, hi, strict=True)]
+    # one joint at a time in blocks, so memory stays near one block of configurations
+    inner = np.stack(np.meshgrid(*axes[1:], indexing="ij"), axis=-1).reshape(-1, robot.n_arm - 1) \
+        if robot.n_arm > 1 else np.zeros((1, 0))
+    r = robot.reach + abs(robot.mount).max() + 2 * cell
+    n_cells = int(math.ceil(2 * r / cell)) + 1
+    hit = np.zeros((n_cells, n_cells), dtype=bool)
+    for q1 in axes[0]:
+        q = np.column_stack((np.full(len(inner), q1), inner))
+        if max_moment is not None:
+            q = q[np.abs(robot.hover_pitch_moment(q)) <= max_moment]
+        if not len(q):
+            continue
+        ij = np.floor((robot.ee_in_body_batch(q) + r) / cell).astype(int)
+        hit[ij[:, 0], ij[:, 1]] = True
+    if not hit.any():
+        return shapely.Polygon()
+    # neighbouring joint samples land up to (step x lever) apart: close gaps of that size
+    gap = float(np.max((hi - lo) / (per - 1)) * robot.reach)
+    k = max(1, int(math.ceil(gap / cell)))
+    hit = ndimage.binary_closing(np.pad(hit, k), ndimage.generate_binary_structure(2, 1), k)[
+        k:-k, k:-k]
+    hit = ndimage.binary_fill_holes(hit) if robot.n_arm == 1 else hit
+    g = -r + cell * (np.arange(n_cells) + 0.5)
+    gen = contourpy.contour_generator(g, g, np.pad(hit.T.astype(float), 1)[1:-1, 1:-1],
+                                      fill_type=contourpy.FillType.OuterOffset)
+    polys = []
+    points, offsets = gen.filled(0.5, 2.0)
+    for pts, offs in zip(points, offsets, strict=True):
+        rings = [pts[i:j] for i, j in zip(offs[:-1], offs[1:], strict=True)]
+        poly = shapely.make_valid(shapely.Polygon(rings[0], rings[1:]))
+        if not poly.is_empty and poly.area > 0:
+            polys.append(poly)
+    return shapely.union_all(polys)
+
+
 @dataclass(frozen=True, eq=False)
 class ArmWorkspace:
     """EE positions reachable inside the joint limits, relative to the body centre (body frame).
@@ -96,7 +143,8 @@ class ArmWorkspace:
     def from_robot(cls, robot: AerialManipulator, border_points: int = 400,
                    grid_step: float = 0.0025, elbow: str = "any",
                    max_hover_moment: float | None = None,
-                   joint_grid: int = 481) -> ArmWorkspace:
+                   joint_grid: int = 481, samples: float = 2e6,
+                   raster: float = 0.005) -> ArmWorkspace:
         """Trace W from the robot's forward kinematics (its Pinocchio-derived arm geometry).
 
         ``elbow`` keeps one IK branch: ``"positive"`` (elbow angle >= 0), ``"negative"`` (<= 0)
@@ -109,25 +157,32 @@ class ArmWorkspace:
         the zero contour of its margin on a ``joint_grid`` x ``joint_grid`` grid (contourpy)
         and mapped through the kinematics.
 
+        An arm of 1 or 3 and more joints has no elbow branch to keep (``elbow`` is then
+        ignored: its IK picks, along the trajectory, the configuration nearest the previous
+        one); its W is the image of a grid of about ``samples`` joint configurations,
+        rasterised on cells of ``raster`` [m] (:func:`_sampled_workspace`).
+
         Raises
         ------
         ModelError
-            When the arm does not have two joints, or its joint ranges span 2 pi or more.
+            When its joint ranges span 2 pi or more, or nothing is left of W.
         """
-        from scipy import ndimage
 
-        if robot.n_arm != 2:
-            raise ModelError(f"{robot.source}: the feasible region needs a 2-joint arm, this one "
-                             f"has {robot.n_arm}")
         lo, hi = robot.arm_lower, robot.arm_upper
+        if elbow not in ("any", "positive", "negative"):
+            raise ModelError(f"elbow must be any, positive or negative, got {elbow!r}")
+        if robot.n_arm != 2:
+            polygon = _sampled_workspace(robot, max_hover_moment, samples, raster)
+            if polygon.is_empty:
+                raise ModelError(f"{robot.source}: no configuration keeps the arm's hover "
+                                 f"moment within {max_hover_moment:.3g} N m")
+            return cls._with_sdf(polygon, grid_step)
         if np.any(hi - lo >= 2 * math.pi):
             raise ModelError(f"{robot.source}: joint ranges of 2 pi or more are not supported by "
                              f"the feasible region")
         # split the elbow range where the arm is straight or folded: the map is one-to-one between
         cuts = [lo[1]] + [k * math.pi for k in range(-2, 3) if lo[1] < k * math.pi < hi[1]]
         cuts.append(hi[1])
-        if elbow not in ("any", "positive", "negative"):
-            raise ModelError(f"elbow must be any, positive or negative, got {elbow!r}")
         parts = []
         for a, b in zip(cuts[:-1], cuts[1:], strict=True):
             if (elbow == "positive" and b <= 0.0) or (elbow == "negative" and a >= 0.0):
@@ -143,7 +198,13 @@ class ArmWorkspace:
                 raise ModelError(f"{robot.source}: no {elbow}-elbow configuration keeps the "
                                  f"arm's hover moment within {max_hover_moment:.3g} N m")
             raise ModelError(f"{robot.source}: the elbow's limits leave no {elbow} branch")
-        polygon = shapely.union_all(parts)
+        return cls._with_sdf(shapely.union_all(parts), grid_step)
+
+    @classmethod
+    def _with_sdf(cls, polygon: shapely.Geometry, grid_step: float) -> ArmWorkspace:
+        """W with its signed-distance grid of spacing ``grid_step`` [m]."""
+        from scipy import ndimage
+
         xmin, zmin, xmax, zmax = polygon.bounds
         pad = 0.25
         origin = np.array([xmin - pad, zmin - pad])
