@@ -9,6 +9,8 @@ build it: every shipped URDF by name, and arms of 1, 4 and 5 joints written by
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from conftest import random_state
@@ -106,12 +108,29 @@ class Generated(TwinOracle):
         return AerialManipulator.from_xml(to_urdf(VariantParameters().with_links(cls.n_arm)))
 
 
+class Published(TwinOracle):
+    """A published URDF of tests/data/example_robot_data (joint frames turned out of the
+    x-z plane, axes along local z), with the joints of ``lock`` held fixed."""
+
+    file: str
+    lock: dict = {}
+
+    @classmethod
+    def make_robot(cls) -> AerialManipulator:
+        data = Path(__file__).parent / "data" / "example_robot_data"
+        return AerialManipulator.from_urdf(data / cls.file, lock=cls.lock)
+
+
 # one line per robot
 class TestQuadrotor2link(Shipped): variant, n_arm = "quadrotor_2link", 2
 class TestQuadrotor2linkHeavy(Shipped): variant, n_arm = "quadrotor_2link_heavy", 2
 class TestQuadrotor2linkLong(Shipped): variant, n_arm = "quadrotor_2link_long", 2
 class TestQuadrotor2linkBelow(Shipped): variant, n_arm = "quadrotor_2link_below", 2
 class TestQuadrotor3link(Shipped): variant, n_arm = "quadrotor_3link", 3
+class TestBorinot(Published): file, n_arm = "borinot_flying_arm_2.urdf", 2
+class TestHextiltWristLocked(Published):
+    file, n_arm = "hextilt_flying_arm_5.urdf", 3
+    lock = {"flying_arm_5__j_link_3_link_4": 0.0, "flying_arm_5__j_link_4_link_5": 0.0}
 class TestGenerated1Joint(Generated): n_arm = 1
 class TestGenerated4Joints(Generated): n_arm = 4
 class TestGenerated5Joints(Generated): n_arm = 5

@@ -80,19 +80,48 @@ class PlanarArmModel:
 
         data = m.createData()
         pin.forwardKinematics(m, data, pin.neutral(m))
+        pin.updateFramePlacements(m, data)
         base = body(robot.base_joint_id, 0.0, data.oMi[robot.base_joint_id], "the base")
-        links = []
-        parent = robot.base_joint_id
-        for jid, sign in zip(robot.arm_joint_ids, robot.arm_axis_signs, strict=True):
+        chain = [robot.base_joint_id, *robot.arm_joint_ids]
+        for parent, jid in zip(chain[:-1], chain[1:], strict=True):
             if m.parents[jid] != parent:
                 raise ModelError(f"{robot.source}: arm joint '{m.names[jid]}' does not follow "
                                  f"'{m.names[parent]}' in a serial chain")
-            links.append(body(jid, float(sign), m.jointPlacements[jid],
-                              f"the placement of joint '{m.names[jid]}'"))
-            parent = jid
         frame = m.frames[robot.ee_frame_id]
-        ee_offset, _ = planar(frame.placement, f"EE frame '{frame.name}'")
+        try:
+            links = [body(jid, float(sign), m.jointPlacements[jid],
+                          f"the placement of joint '{m.names[jid]}'")
+                     for jid, sign in zip(robot.arm_joint_ids, robot.arm_axis_signs,
+                                          strict=True)]
+            ee_offset, _ = planar(frame.placement, f"EE frame '{frame.name}'")
+        except ModelError:
+            # joint frames turned out of the plane (published URDFs: an axis along local z
+            # turned onto world y): every arm axis is along world ±y, so each body is described
+            # in a frame at its joint's origin that is world-aligned at q = 0 and turns with it
+            links, ee_offset = cls._world_aligned(robot, data)
         return cls(base, tuple(links), ee_offset, float(-m.gravity.linear[2]))
+
+    @staticmethod
+    def _world_aligned(robot: AerialManipulator, data: pin.Data
+                       ) -> tuple[list[PlanarBody], tuple[float, float]]:
+        """Arm bodies and EE offset in joint frames that are world-aligned at q = 0 (exact when
+        every arm axis lies along world ±y, which the model ensures at load)."""
+        m = robot.model
+        base_M = data.oMi[robot.base_joint_id]
+        links, prev = [], base_M.translation
+        for jid, sign in zip(robot.arm_joint_ids, robot.arm_axis_signs, strict=True):
+            M = data.oMi[jid]
+            R = M.rotation
+            inertia = m.inertias[jid]
+            lever = R @ inertia.lever
+            offset = base_M.rotation.T @ (M.translation - prev) if not links else \
+                M.translation - prev
+            links.append(PlanarBody((float(offset[0]), float(offset[2])), 0.0, float(sign),
+                                    float(inertia.mass), (float(lever[0]), float(lever[2])),
+                                    float((R @ inertia.inertia @ R.T)[1, 1])))
+            prev = M.translation
+        ee = data.oMf[robot.ee_frame_id].translation - prev
+        return links, (float(ee[0]), float(ee[2]))
 
 
 def _rot(theta, v):
