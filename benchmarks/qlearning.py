@@ -6,9 +6,12 @@ draws: the plain-Python reference for ``--python-episodes`` episodes (checked to
 same Q-table as the compiled loop on those episodes), the compiled loop for the full run with
 our settings and with the paper's. Figures: Q updates per second of each, their ratio, the
 compile (or cache-load) time of the first call, kept out of every rate, the MDP build and DP
-times, and the learner's and the optimum's tracking figures.
+times, and the learner's and the optimum's tracking figures. ``--urdf`` puts another arm on the
+scenario and ``--bins`` another discretisation; the output then also gives the bytes of the
+run's tables, those of the ``--sizes`` bins, and the largest bins within the memory budget.
 
     uv run python benchmarks/qlearning.py [SCENARIO] [--base CSV] [--python-episodes N]
+        [--urdf NAME_OR_FILE] [--bins B] [--sizes B ...]
 """
 
 from __future__ import annotations
@@ -29,6 +32,7 @@ from uavarm.control.qlearning import (
     paper_learning,
     train,
 )
+from uavarm.control.qlearning.mdp import GIB, largest_bins, table_sizes
 from uavarm.scenario import load_scenario
 
 
@@ -120,10 +124,21 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--repeat", type=int, default=3,
                     help="repeats of each timing; the best counts (noise on a shared machine)")
+    ap.add_argument("--urdf", help="robot in place of the scenario's (a variant or a file)")
+    ap.add_argument("--bins", type=int, help="angle bins per joint (default: the scenario's)")
+    ap.add_argument("--sizes", type=int, nargs="*", default=[],
+                    help="also give the table bytes of these bins")
     args = ap.parse_args()
 
     sc = load_scenario(args.scenario)
-    robot, target = sc.load_robot(), sc.build_target()
+    if args.urdf:
+        from uavarm.robots import load_robot
+
+        robot = load_robot(args.urdf)
+    else:
+        robot = sc.load_robot()
+    target = sc.build_target()
+    spec = MdpSpec.from_spec(sc.learning, bins=args.bins)
     if args.base:
         from planners.trajectory import BaseTrajectory
 
@@ -136,11 +151,19 @@ def main() -> None:
     compile_s = _kernels.warmup()
     t_warm = time.perf_counter() - t0
     t0 = time.perf_counter()
-    mdp = build_mdp(robot, target, base, MdpSpec.from_spec(sc.learning))
+    mdp = build_mdp(robot, target, base, spec)
     t_build = time.perf_counter() - t0
-    out = {"scenario": sc.name, "compile_or_cache_load_seconds": compile_s or t_warm,
+    budget = spec.memory_budget_bytes
+    out = {"scenario": sc.name, "robot": robot.source, "n_arm": robot.n_arm, "bins": spec.bins,
+           "compile_or_cache_load_seconds": compile_s or t_warm,
            "mdp_build_seconds": t_build,
-           "q_entries": int(mdp.n_steps * mdp.n_states * mdp.n_actions), "runs": {}}
+           "q_entries": int(mdp.n_steps * mdp.n_states * mdp.n_actions),
+           "table_bytes": mdp.sizes.as_dict(),
+           "sizes": {b: table_sizes(robot.n_arm, b, target.t.size).as_dict()
+                     for b in args.sizes},
+           "memory_budget_gib": budget / GIB,
+           "largest_bins_within_budget": largest_bins(robot.n_arm, target.t.size, budget),
+           "runs": {}}
     for name, settings in (("ours", LearnSettings.from_spec(sc.learning)),
                            ("paper", LearnSettings(**paper_learning()))):
         ref = side_by_side(mdp, settings, args.python_episodes, args.seed, args.repeat)
