@@ -189,6 +189,8 @@ def test_the_budget_is_a_scenario_key(task, capsys, tmp_path):
 
 
 def test_train_a_3_joint_arm(task, capsys, tmp_path):
+    from uavarm.control.qlearning.mdp import table_sizes
+
     _, csv, _ = task
     three = tmp_path / "three.toml"
     three.write_text('robot = "quadrotor_3link"\n' + SCENARIO.replace("bins = 15", "bins = 9"))
@@ -197,6 +199,7 @@ def test_train_a_3_joint_arm(task, capsys, tmp_path):
     assert code == 0
     fig = json.loads(out)
     assert fig["mdp"]["states_per_step"] == 729 and fig["mdp"]["actions"] == 27
+    assert fig["mdp"]["table_bytes"] == table_sizes(3, 9, 21).total_bytes
     assert fig["dp_return"] >= fig["return"] - 1e-9 and len(fig["max_abs_tau_Nm"]) == 3
     rows = (tmp_path / "o" / "rollout.csv").read_text().splitlines()
     assert rows[0] == ("t,q_shoulder,q_elbow,q_wrist,tau_shoulder,tau_elbow,tau_wrist,ee_x,"

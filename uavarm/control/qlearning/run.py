@@ -85,6 +85,8 @@ class TrainingReport:
                     "reward_shape": m.spec.reward_shape, "reward_scale_m": m.spec.reward_scale,
                     "steps": m.n_steps, "states_per_step": m.n_states,
                     "actions": m.n_actions, "q_entries": m.n_steps * m.n_states * m.n_actions,
+                    "table_bytes": m.sizes.total_bytes,
+                    "memory_budget_gib": m.spec.memory_budget_gib,
                     "allowed_fraction": float(m.mask.mean()),
                     "dead_ends": int(m.dead_ends().sum()),
                     "start_angles_rad": m.angles[m.start].tolist(),
