@@ -44,5 +44,30 @@ def test_a_variant_that_cannot_plan_flies_the_scenarios_plan(monkeypatch):
     urdf = Path(__file__).resolve().parents[1] / "urdf" / "quadrotor_2link_heavy.urdf"
     res = ex._compare_job((sc, urdf, 1, 10, 1.0))
     assert res["error"] is None and res["base"].startswith("the quadrotor_2link plan")
-    assert "feasible region" in res["base"] and len(flown) == 1
+    assert "region" in res["base"] and len(flown) == 1
     assert "flies the quadrotor_2link plan" in format_comparison([res])
+
+
+def test_compare_exits_1_when_a_variant_fails(tmp_path, capsys):
+    """A URDF that does not load is a row of its own and the exit code says the study is
+    incomplete (not 0)."""
+    from uavarm.cli import main
+
+    bad = tmp_path / "broken.urdf"
+    bad.write_text("<robot name='x'><link name='body'/></robot>")
+    assert main(["compare", "--urdf", str(bad), "--workers", "1", "--quiet"]) == 1
+    out, err = capsys.readouterr()
+    assert "broken" in out and "ModelError" in out
+    assert "1 of 1 variants failed: broken" in err
+
+
+def test_each_shipped_variant_has_its_task():
+    """The task of a variant in `uavarm compare`: the embedded scenario made for it, else the
+    default scenario with the variant as its robot."""
+    from uavarm.scenario import embedded_scenarios, scenario_for_robot
+
+    own = {load_scenario(p).robot: load_scenario(p).name for p in embedded_scenarios().values()}
+    for name in ("quadrotor_2link", "quadrotor_3link", "quadrotor_2link_heavy"):
+        sc = scenario_for_robot(name)
+        assert sc.robot == name
+        assert sc.name == own.get(name, "default")

@@ -474,7 +474,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
     from uavarm.artifacts import dumps
     from uavarm.experiments import format_comparison, run_comparison
     from uavarm.robots import find_urdf, urdf_dir, variant_names
-    from uavarm.scenario import load_scenario
+    from uavarm.scenario import load_scenario, scenario_for_robot
 
     scenario = load_scenario(args.scenario)
     if args.lock:  # held on every robot compared
@@ -482,9 +482,15 @@ def cmd_compare(args: argparse.Namespace) -> int:
     if args.seeds < 1 or args.workers < 1:
         raise UavarmError(f"--seeds and --workers must be >= 1, got {args.seeds}, "
                           f"{args.workers}")
-    urdfs = [find_urdf(u) for u in args.urdf] if args.urdf else \
-        [urdf_dir() / f"{n}.urdf" for n in variant_names()]
-    results = run_comparison(scenario, urdfs, seeds=args.seeds, workers=args.workers,
+    if args.urdf or args.scenario is not None:  # one task for every robot given
+        urdfs = [find_urdf(u) for u in args.urdf] if args.urdf else \
+            [urdf_dir() / f"{n}.urdf" for n in variant_names()]
+        tasks = [(scenario, u) for u in urdfs]
+    else:  # every shipped variant on the embedded task made for it (else the default)
+        tasks = [(replace(scenario_for_robot(n), lock=scenario.lock) if args.lock
+                  else scenario_for_robot(n), urdf_dir() / f"{n}.urdf")
+                 for n in variant_names()]
+    results = run_comparison(tasks, seeds=args.seeds, workers=args.workers,
                              episodes=1500 if args.quick else None,
                              duration=3.0 if args.quick else None,
                              say=lambda line: _say(args, line))
@@ -492,6 +498,11 @@ def cmd_compare(args: argparse.Namespace) -> int:
         print(dumps({"scenario": scenario.name, "seeds": args.seeds, "results": results}))
     else:
         print(format_comparison(results))
+    failed = [r["variant"] for r in results if r["error"]]
+    if failed:  # the table holds the reasons; the exit code says the study is incomplete
+        print(f"uavarm: error: {len(failed)} of {len(results)} variants failed: "
+              f"{', '.join(failed)}", file=sys.stderr)
+        return 1
     return 0
 
 

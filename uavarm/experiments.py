@@ -503,10 +503,11 @@ def _compare_job(payload: tuple) -> dict[str, Any]:
             for r in compare_controllers(sc, base, seed=sc.seed + s,
                                          episodes=episodes, duration=duration):
                 rows.append({"variant": variant, "seed": sc.seed + s, **r})
-        return {"variant": variant, "rows": rows, "error": None, "base": source}
+        return {"variant": variant, "scenario": scenario.name, "rows": rows, "error": None,
+                "base": source}
     except (UavarmError, SimulationError, ValueError) as exc:
-        return {"variant": variant, "rows": [], "error": f"{type(exc).__name__}: {exc}",
-                "base": None}
+        return {"variant": variant, "scenario": scenario.name, "rows": [],
+                "error": f"{type(exc).__name__}: {exc}", "base": None}
 
 
 def _compare_worker(payload: tuple) -> dict[str, Any]:
@@ -520,15 +521,17 @@ def _compare_worker(payload: tuple) -> dict[str, Any]:
         close_spare_process()
 
 
-def run_comparison(scenario: Scenario, urdfs: list[Path], *, seeds: int = 1, workers: int = 2,
+def run_comparison(tasks: list[tuple[Scenario, Path]], *, seeds: int = 1, workers: int = 2,
                    episodes: int | None = None, duration: float | None = None,
                    say=lambda line: None) -> list[dict[str, Any]]:
-    """:func:`compare_controllers` on every URDF variant (each planned with its own arm), in
-    ``workers`` spawned processes; one result per variant with its rows or its error."""
+    """:func:`compare_controllers` on every (scenario, URDF) task, each URDF planned with its
+    own arm on its scenario, in ``workers`` spawned processes; one result per task with its
+    rows or its error."""
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
-    jobs = [(scenario, Path(u).resolve(), seeds, episodes, duration) for u in urdfs]
+    urdfs = [u for _, u in tasks]
+    jobs = [(sc, Path(u).resolve(), seeds, episodes, duration) for sc, u in tasks]
     out: list[dict[str, Any]] = []
     if workers <= 1:
         for k, job in enumerate(jobs, start=1):
@@ -564,6 +567,8 @@ def format_comparison(results: list[dict[str, Any]]) -> str:
         groups: dict[tuple[str, str], list[dict]] = {}
         for r in res["rows"]:
             groups.setdefault((r["condition"], r["controller"]), []).append(r)
+        if res.get("scenario") not in (None, "default"):
+            lines.append(f"{res['variant']:<24}task: scenario {res['scenario']}")
         if res.get("base") and res["base"] != "its own plan":
             lines.append(f"{res['variant']:<24}flies {res['base']}")
         for (cond, ctl), rows in groups.items():

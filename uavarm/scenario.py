@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 import os
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -633,6 +633,17 @@ def parse_scenario(text: str, source: str = "<string>", base_dir: str | os.PathL
 def embedded_scenarios() -> dict[str, Path]:
     """Embedded scenarios by name."""
     return {p.stem: p for p in sorted(SCENARIO_DIR.glob("*.toml"))}
+
+
+def scenario_for_robot(robot: str) -> Scenario:
+    """The embedded scenario made for shipped variant ``robot`` (its ``robot`` key names it;
+    the first by file name if several do), else the default scenario with ``robot`` in it:
+    the task each variant flies in ``uavarm compare``."""
+    for path in embedded_scenarios().values():
+        sc = load_scenario(path)
+        if sc.robot == robot:
+            return sc
+    return replace(load_scenario(), robot=robot)
 
 
 def load_scenario(spec: str | os.PathLike[str] | None = None) -> Scenario:
