@@ -12,7 +12,12 @@ import os
 from uavarm.scenario import SCHEMA
 
 _SECTION_TEXT = {
-    "": "Top-level keys.",
+    "": "Top-level keys. `lock` fixes named arm joints at given angles (radians) before the "
+        "model is built, e.g. `lock = { wrist_roll = 0.0, wrist_yaw = 0.0 }`: a joint that does "
+        "not turn about ±y (out of the arm's plane) must be locked; `--lock NAME=ANGLE` on the "
+        "command line does the same.",
+    "uav": "The vehicle's actuation over the URDF's `<uav>` element (published URDFs have "
+           "none): give only the keys to change.",
     "target": "The EE target trajectory in the world frame (x forward, z up).",
     "obstacles": "Any number of `[[obstacles]]` tables: static or moving discs and boxes.",
     "region": "The feasible region: base positions from which the arm reaches the target.",
