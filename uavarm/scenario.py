@@ -50,7 +50,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
     },
     "uav": {
         "rotor_arm": Key("float", None, "body centre to each rotor pair (default: the URDF's "
-                         "<uav> element, else 0.2)", "m", above=0.0),
+                         "`<uav>` element, else 0.2)", "m", above=0.0),
         "max_thrust_per_side": Key("float", None, "thrust limit of each rotor pair (default: "
                                    "the URDF's, else 15)", "N", above=0.0),
         "pitch_limit": Key("float", None, "allowed |pitch| (default: the URDF's, else 0.6)",
