@@ -134,13 +134,14 @@ def test_dp_equals_brute_force_3_joints():
     assert rollout_policy(mdp, dp.policy, gamma).discounted_return == pytest.approx(best)
 
 
-@pytest.mark.parametrize("n, bins, steps", [(1, 25, 20), (3, 9, 12)])
-def test_learner_reaches_the_dp_optimum(n, bins, steps):
+@pytest.mark.parametrize("n, bins, steps, dt, amplitude", [
+    (1, 25, 20, 0.1, 0.2), (3, 9, 12, 0.1, 0.2), (5, 5, 6, 0.4, 0.8)])
+def test_learner_reaches_the_dp_optimum(n, bins, steps, dt, amplitude):
     robot = arm_of(n)
-    base, tgt = task(robot, steps, 0.1)
+    base, tgt = task(robot, steps, dt, amplitude)
     mdp = build_mdp(robot, tgt, base, MdpSpec(bins=bins))
     dp = solve_dp(mdp, 0.9)
-    res = train(mdp, LearnSettings(episodes=2000), 0)
+    res = train(mdp, LearnSettings(episodes=2000), 1)
     greedy = rollout_q(mdp, res.q, 0.9)
     assert greedy.complete
     assert greedy.discounted_return == pytest.approx(dp.start_return, rel=1e-9)
@@ -148,6 +149,9 @@ def test_learner_reaches_the_dp_optimum(n, bins, steps):
     hold = rollout_policy(mdp, np.full((mdp.n_steps, mdp.n_states), mdp.hold), 0.9)
     assert len(set(greedy.actions.tolist()) - {mdp.hold}) >= 2
     assert hold.discounted_return < dp.start_return - 0.5
+    # 243 actions (5 joints) do not fit an int8 policy
+    assert dp.policy.dtype == greedy_policy(mdp, res.q).dtype == (np.int16 if n == 5
+                                                                   else np.int8)
 
 
 def test_many_actions_explore_only_allowed_ones_and_resume_exactly():
@@ -237,10 +241,11 @@ def test_largest_bins_within_2_gib():
 
 
 # ---------------------------------------------------------------------- in the loop
-def test_rl_controller_tracks_with_three_joints():
-    robot = arm_of(3)
+@pytest.mark.parametrize("n, bins", [(1, 41), (3, 15)])
+def test_rl_controller_tracks_with_other_arms(n, bins):
+    robot = arm_of(n)
     base, tgt = task(robot, 30, 0.05, amplitude=0.15)
-    mdp = build_mdp(robot, tgt, base, MdpSpec(bins=15))
+    mdp = build_mdp(robot, tgt, base, MdpSpec(bins=bins))
     res = train(mdp, LearnSettings(episodes=1500), 0)
     grid = rollout_q(mdp, res.q, 0.9)
     arm = QPolicyArm(robot, mdp, greedy_policy(mdp, res.q), base)

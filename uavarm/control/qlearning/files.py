@@ -79,7 +79,9 @@ def load_checkpoint(path: str | os.PathLike[str]) -> TrainState:
     try:
         settings = LearnSettings(**meta["settings"])
         episode = int(meta["episode"])
-        state = TrainState(q=np.array(q, dtype=float), visits=np.array(visits, dtype=np.uint16),
+        # asarray: the loaded arrays are already fresh, a copy would double a large table
+        state = TrainState(q=np.asarray(q, dtype=float),
+                           visits=np.asarray(visits, dtype=np.uint16),
                            episode=episode, episode_reward=np.array(history, dtype=float),
                            rng_state=meta["rng_state"], settings=settings,
                            seed=int(meta["seed"]), fingerprint=str(meta["fingerprint"]))
