@@ -8,7 +8,10 @@ from __future__ import annotations
 
 __all__ = [
     "InvalidParameterError",
+    "NoPathError",
     "PlanningError",
+    "SmoothingError",
+    "StartError",
     "TrajectoryFileError",
     "TrajectoryLimitError",
 ]
@@ -51,4 +54,54 @@ class TrajectoryFileError(ValueError):
 
 
 class PlanningError(RuntimeError):
-    """The planner found no exact solution (or its solution failed the final re-check)."""
+    """The planner found no valid plan; the message says in one line what failed.
+
+    The subclasses tell the classes of failure apart: :class:`StartError`,
+    :class:`NoPathError` and :class:`SmoothingError`.
+    """
+
+
+class StartError(PlanningError):
+    """The start state is invalid: outside the region, or in collision at ``t0``."""
+
+
+class NoPathError(PlanningError):
+    """The search found no path from the start to ``t1`` that passes the dense re-check.
+
+    Parameters
+    ----------
+    message
+        One line.
+    proof
+        ``""``, or the proof that no path exists at all (a reason of
+        :func:`planners.solvability.find_blocking`: ``"region closed"``, ``"unreachable"``,
+        ``"start ttc"``, ...).
+    """
+
+    def __init__(self, message: str, proof: str = ""):
+        super().__init__(message)
+        self.proof = proof
+
+    def __reduce__(self):  # keep the proof when pickled across processes
+        return (type(self), (self.args[0], self.proof))
+
+
+class SmoothingError(PlanningError):
+    """Searched paths were found, but none could be smoothed into a flyable trajectory.
+
+    Parameters
+    ----------
+    message
+        One line.
+    kind
+        What failed last: a vehicle limit (``"pitch"``, ``"thrust"``, ``"speed"``, or
+        ``"limits"`` when the spline between the knots broke one), the corridor (``"region"``,
+        ``"obstacle"``, ``"trust box"``) or ``"ttc"``; ``""`` if unknown.
+    """
+
+    def __init__(self, message: str, kind: str = ""):
+        super().__init__(message)
+        self.kind = kind
+
+    def __reduce__(self):
+        return (type(self), (self.args[0], self.kind))

@@ -44,6 +44,7 @@ import atexit
 import itertools
 import math
 import multiprocessing
+import re
 import threading
 import time
 from collections.abc import Sequence
@@ -55,7 +56,13 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import NDArray
 
-from planners.errors import InvalidParameterError, PlanningError
+from planners.errors import (
+    InvalidParameterError,
+    NoPathError,
+    PlanningError,
+    SmoothingError,
+    StartError,
+)
 from planners.obstacles import BoxObstacle, CircleObstacle
 from planners.smoothing import smooth_path
 from planners.trajectory import BaseTrajectory, VehicleLimits
@@ -515,9 +522,18 @@ def plan(
 
     Raises
     ------
+    StartError
+        If the start is outside the region or in collision at t0.
+    NoPathError
+        If no tree found an exact solution that passes the dense re-check within the budget;
+        the message adds a proof that none exists when one is found (an obstacle that closes
+        the region at some time, a start with no safe velocity, ...).
+    SmoothingError
+        If paths were found but none could be smoothed into a flyable trajectory; the message
+        gives the last one's reason (which limit, at what time).
     PlanningError
-        If the start is not valid, no exact solution was found within the budget, the solution
-        fails the dense re-check, or its smooth trajectory exceeds the vehicle limits.
+        If the planning process died (the base class of the three above). Every message is
+        one line.
     InvalidParameterError
         On a malformed region or start.
     """
@@ -533,17 +549,39 @@ def plan(
     # replays the same trees and goes on to the next attempt: the same seed, the same plan.
     skip, problems = 0, []
     while True:
-        search = _search((region, start, obstacles, settings, skip))
+        try:
+            search = _search((region, start, obstacles, settings, skip))
+        except NoPathError as exc:
+            if problems:  # the earlier trees' paths were found, but none could be smoothed
+                raise _unsmoothable(problems, settings) from None
+            raise _why_no_path(str(exc), region, start, obstacles, settings) from None
         try:
             return _finish(search, region, obstacles, settings, vehicle)
-        except PlanningError as exc:
-            problems.append(f"attempt {search[-1] + 1}: {exc}")
+        except SmoothingError as exc:
+            problems.append(exc)
             skip = search[-1] + 1
             if skip >= settings.attempts:
-                raise PlanningError(
-                    f"no flyable plan with {settings.algorithm} in {settings.attempts} "
-                    f"attempt(s) ({'; '.join(problems)}; seed {settings.seed})"
-                ) from None
+                raise _unsmoothable(problems, settings) from None
+
+
+def _unsmoothable(problems: list[SmoothingError], settings: PlannerSettings) -> SmoothingError:
+    """One line for paths that were found but could not be smoothed: the last one's reason."""
+    last = re.sub(r" \(after \d+ QP attempts\)$", "", str(problems[-1]))
+    return SmoothingError(f"{last} ({len(problems)} searched path(s) tried, "
+                          f"{settings.algorithm}, seed {settings.seed})", problems[-1].kind)
+
+
+def _why_no_path(message: str, region, start, obstacles, settings: PlannerSettings
+                 ) -> NoPathError:
+    """The search's failure with, when one exists, a proof that no path exists at all
+    (:func:`planners.solvability.find_blocking`): then more search would not help."""
+    from planners.solvability import find_blocking
+
+    reason, detail = find_blocking(region, start, obstacles, settings)
+    if not reason:
+        return NoPathError(message)
+    head, _, tail = message.partition(": ")
+    return NoPathError(f"{head}: {detail} ({reason}; {tail})", reason)
 
 
 def _search(args: tuple) -> tuple:
@@ -652,23 +690,23 @@ def _plan_here(
     t0, t1 = (float(v) for v in region.time_span)
     x0, z0 = start
     if not region.contains(t0, x0, z0):
-        raise PlanningError(
-            f"start ({x0:.3f}, {z0:.3f}) m at t0 = {t0} s is outside the region "
+        raise StartError(
+            f"invalid start: ({x0:.3f}, {z0:.3f}) m at t0 = {t0} s is outside the region "
             f"(margin {region.margin(t0, x0, z0):.3f} m)"
         )
     clear0 = float(state_clearance(t0, np.array(start), obstacles, settings.uav_radius)[0])
     if clear0 <= 0.0:
-        raise PlanningError(
-            f"start ({x0:.3f}, {z0:.3f}) m at t0 = {t0} s collides with an obstacle "
+        raise StartError(
+            f"invalid start: ({x0:.3f}, {z0:.3f}) m at t0 = {t0} s collides with an obstacle "
             f"(clearance {clear0:.3f} m with uav_radius {settings.uav_radius} m)"
         )
 
     def accept(attempt: int, t: NDArray, xz: NDArray):
         if attempt < skip:
-            raise PlanningError("its path could not be smoothed into a flyable trajectory")
+            raise NoPathError("its path could not be smoothed into a flyable trajectory")
         report = evaluate_path(t, xz, region, obstacles, settings)
         if not report.valid:
-            raise PlanningError(f"the path fails the dense re-check: {report.reason}")
+            raise NoPathError(f"the path fails the dense re-check: {report.reason}")
         return report
 
     raw_t, raw_xz, status, iterations, solve_time, (attempt, report) = _solve(
@@ -678,7 +716,7 @@ def _plan_here(
 
 
 def _finish(search, region, obstacles, settings, vehicle) -> PlanResult:
-    """Smooth the searched path and assemble the result (PlanningError if it cannot be
+    """Smooth the searched path and assemble the result (SmoothingError if it cannot be
     smoothed into a flyable trajectory)."""
     raw_t, raw_xz, status, iterations, solve_time, seeded, report, _ = search
     traj, traj_clear, traj_margin, traj_problem = _smooth(
@@ -716,7 +754,7 @@ def _smooth(t, xz, region, obstacles, settings, vehicle):
 def _solve(region, start, obstacles, settings, accept):
     """Build the OMPL problem, solve it and return plain arrays (OMPL objects die here) with
     the attempt and what ``accept(attempt, t, xz)`` made of the first solution it did not
-    reject (by PlanningError)."""
+    reject (by NoPathError)."""
     from ompl import base as ob
     from ompl import geometric as og
     from ompl import util as ou
@@ -865,7 +903,7 @@ def _solve(region, start, obstacles, settings, accept):
         return deadline is None or time.monotonic() < deadline
 
     began = time.perf_counter()
-    iterations, failures, rejected = 0, [], False
+    iterations, failures, rejected = 0, 0, False
     for attempt in range(settings.attempts):
         if attempt:  # a fresh tree; OMPL's generator goes on with its stream (deterministic)
             ss.clear()
@@ -896,22 +934,20 @@ def _solve(region, start, obstacles, settings, accept):
             searched = time.perf_counter() - began  # the OMPL search, without this check
             try:
                 accepted = attempt, accept(attempt, t, xz)
-            except PlanningError as exc:
-                failures.append(f"attempt {attempt + 1}: {exc}")
+            except NoPathError:
+                failures += 1
                 rejected = True
             else:
                 return t, xz, str(status), iterations, searched, accepted
         else:
-            failures.append(f"attempt {attempt + 1}: {status}")
+            failures += 1
         if not in_time():
             break
     solve_time = time.perf_counter() - began
-    what = "valid plan" if rejected else "exact solution"
-    raise PlanningError(
-        f"no {what} with {settings.algorithm} after {iterations} iterations in "
-        f"{len(failures)} attempt(s), {solve_time:.2f} s ({'; '.join(failures)}; seed "
-        f"{settings.seed}, ttc_min {settings.ttc_min} s, vmax {settings.vmax} m/s, uav_radius "
-        f"{r} m, {len(obstacles)} obstacles, time span {t0}..{t1} s)"
+    found = "no path that passes the dense re-check" if rejected else "no exact solution"
+    raise NoPathError(
+        f"no path found: {settings.algorithm} found {found} in {failures} tree(s) "
+        f"({iterations} iterations, {solve_time:.1f} s, seed {settings.seed})"
     )
 
 

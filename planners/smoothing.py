@@ -10,18 +10,34 @@ no quadrotor can fly. :func:`smooth_path` finds positions P_k at knots t_k = t0 
   (L_k, t_k), each kept ``slack`` metres from the border. An obstacle is convex, so its signed
   distance is convex and the linearisation is a lower bound: the obstacle constraints are
   conservative. The region (the arm's workspace) need not be convex, so the result is checked,
-* keep the thrust direction inside the pitch cone, ``|a_x| <= tan(pitch_max) (a_z + g)``, and the
-  thrust below its limit, ``a_z + g <= (T_max / m) cos(pitch_max)`` (with the cone this bounds
-  ``m |a + g e_z|``): both linear in P,
+* keep the specific thrust ``(a_x, a_z + g)`` inside the polygon inscribed in the pitch cone
+  ``|a_x| <= tan(pitch_max) (a_z + g)`` cut by the thrust disc ``m |a + g e_z| <= T_max``
+  (:func:`thrust_polygon`; linear in P). The limits are scaled by ``limit_fraction``, the
+  thrust on its part above hover: a vehicle that hovers at 80 % of its thrust keeps a use of
+  the remaining 20 % (a cone clipped at ``T_max cos(pitch_max)`` would leave a heavy vehicle
+  no hover at all),
 * keep each speed component below ``v_max / sqrt 2``, and start at rest, unaccelerated (the
   first two knots coincide),
 
 a convex QP solved with OSQP. The jerk term matters because the pitch rate follows the jerk and
 the pitch acceleration the snap: without it the path leaves the start with a jerk that asks the
-rotors for more pitch moment than they have. A spline of degree 7 through the knots
-(:meth:`BaseTrajectory.from_waypoints`) is then checked densely against
-the region, the obstacles, the time to collision and the vehicle limits; if it fails, the corridor
-and the limits are tightened and the QP solved again (a few times) before giving up.
+rotors for more pitch moment than they have.
+
+The cost is normalised (divided by its largest diagonal entry, which grows as 1/h^6) before
+OSQP sees it. A feasible corridor converges in well under ``HARD_ITERATIONS``; when the QP does
+not converge there, the corridor is usually infeasible (the path passes closer to a border than
+the slack, or asks for more acceleration than the corridor allows), and OSQP's own verdict
+("maximum iterations reached") says nothing about where. So the same QP is solved again with
+every constraint but the start *elastic* (a slack per row at an exact-penalty cost,
+:func:`_solve_elastic`): it always has a solution, it equals the hard one when the corridor is
+feasible, and its largest slack names the constraint, the time and the amount by which the
+corridor pinches. Its knots are checked like any other.
+
+A spline of degree 7 through the knots (:meth:`BaseTrajectory.from_waypoints`) is then checked
+densely against the region, the obstacles, the time to collision and the vehicle limits; if it
+fails, the corridor and the limits are adapted to the failure (a wider box, less slack at a
+pinch, tighter limits) and the QP solved again (a few times) before giving up with
+:class:`~planners.errors.SmoothingError`, whose one-line message gives the last failure.
 """
 
 from __future__ import annotations
@@ -34,7 +50,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import NDArray
 
-from planners.errors import InvalidParameterError, PlanningError, TrajectoryLimitError
+from planners.errors import InvalidParameterError, SmoothingError, TrajectoryLimitError
 from planners.trajectory import BaseTrajectory, G, VehicleLimits, check_limits
 from planners.ttc import min_ttc
 
@@ -123,81 +139,180 @@ def _first_difference(n: int, h: float) -> sp.csc_matrix:
     return sp.csc_matrix(d / h)
 
 
+#: What each row of the QP's constraint matrix keeps, in the order of :func:`_problem`'s blocks.
+KINDS = ("start", "trust box", "region", "obstacle", "pitch", "thrust", "speed")
+_START, _BOX, _REGION, _OBSTACLE, _PITCH, _THRUST, _SPEED = range(len(KINDS))
+#: The pitch cone and the thrust disc are cut by this many chords (an inscribed polygon).
+THRUST_CHORDS = 5
+
+
 def _halfspaces(tk: NDArray, lin: NDArray, region, obstacles: Sequence, uav_radius: float,
                 slack: float, near: float, eps: float = 1e-4):
-    """Rows (k, n_x, n_z, bound): constraints n . (P_k - L_k) >= bound, linearised at L_k."""
+    """Rows (k, n_x, n_z, bound, kind): constraints n . (P_k - L_k) >= bound, linearised at L_k;
+    kind is ``_REGION`` or ``_OBSTACLE``. Each keeps ``slack`` from the border, or half the
+    margin that L_k has where that is less: L itself then keeps every row, so the corridor is
+    never empty (only the vehicle's limits can make the QP infeasible)."""
     rows = []
     for k, (tt, (x, z)) in enumerate(zip(tk, lin, strict=True)):
         tt, x, z = float(tt), float(x), float(z)
         m = region.margin(tt, x, z)
         gx = (region.margin(tt, x + eps, z) - region.margin(tt, x - eps, z)) / (2 * eps)
         gz = (region.margin(tt, x, z + eps) - region.margin(tt, x, z - eps)) / (2 * eps)
-        rows.append((k, gx, gz, slack - m))
+        rows.append((k, gx, gz, min(slack, 0.5 * max(m, 0.0)) - m, _REGION))
         for obs in obstacles:
             pts = np.array([[x, z], [x + eps, z], [x - eps, z], [x, z + eps], [x, z - eps]])
             d = obs.signed_distance(tt, pts)
             if d[0] > near:
                 continue
+            room = min(slack, 0.5 * max(d[0] - uav_radius, 0.0))
             rows.append((k, (d[1] - d[2]) / (2 * eps), (d[3] - d[4]) / (2 * eps),
-                         uav_radius + slack - d[0]))
+                         uav_radius + room - d[0], _OBSTACLE))
     return rows
 
 
-def _solve_qp(lin: NDArray, rows: list, trust: float, h: float, vehicle: VehicleLimits,
-              g: float, limit_fraction: float, weight: float,
-              jerk_weight: float = 0.0) -> tuple[NDArray, float]:
-    import osqp
+def thrust_polygon(vehicle: VehicleLimits, limit_fraction: float, g: float = G,
+                   chords: int = THRUST_CHORDS) -> tuple[NDArray, NDArray]:
+    """Linear bounds on the specific thrust f = (a_x, a_z + g) [m/s^2] of a level-flying plan.
+
+    The vehicle can give f when its angle from +z is within the pitch limit and
+    ``m |f| <= T_max``. The polygon inscribed in that sector of the disc, with ``chords``
+    equal chords on its arc, is kept: ``normals @ f <= bounds``. ``limit_fraction`` scales the
+    pitch limit and the thrust *above hover*, ``g + f (T_max / m - g)``, so tightening the
+    limits never takes away the hover itself.
+
+    Returns
+    -------
+    normals, bounds
+        (chords, 2) unit normals (sin phi, cos phi) and (chords,) offsets [m/s^2].
+    """
+    theta = limit_fraction * vehicle.pitch_limit
+    radius = g + limit_fraction * (vehicle.max_thrust / vehicle.mass - g)
+    if not math.isfinite(radius):
+        radius = 1e6
+    phi = np.linspace(-theta, theta, chords + 1)
+    mid = 0.5 * (phi[1:] + phi[:-1])
+    normals = np.column_stack([np.sin(mid), np.cos(mid)])
+    return normals, np.full(chords, radius * math.cos(0.5 * (phi[1] - phi[0])))
+
+
+@dataclass(frozen=True, eq=False)
+class _Problem:
+    """The QP min 0.5 x'Px + q'x s.t. lo <= A x <= hi over x = (x_0..x_{n-1}, z_0..z_{n-1}),
+    with what each constraint row keeps (``kind``, an index of :data:`KINDS`) and at which knot."""
+
+    P: sp.csc_matrix
+    q: NDArray
+    A: sp.csc_matrix
+    lo: NDArray
+    hi: NDArray
+    kind: NDArray
+    knot: NDArray
+    n: int
+
+
+def _problem(lin: NDArray, rows: list, trust: float, h: float, vehicle: VehicleLimits,
+             g: float, limit_fraction: float, weight: float, jerk_weight: float) -> _Problem:
     import scipy.sparse as sp
 
     n = lin.shape[0]
     D2 = _second_difference(n, h)
     D1 = _first_difference(n, h)
     D3 = D1 @ D2  # jerk: the start's acceleration row reflects, so it starts from hover
-    Z = sp.csc_matrix((n, n))
     eye = sp.identity(n, format="csc")
-    # variables: [x_0..x_{n-1}, z_0..z_{n-1}]
     P = 2.0 * sp.block_diag([D2.T @ D2 + jerk_weight * (D3.T @ D3) + weight * eye] * 2,
                             format="csc")
     q = -2.0 * weight * np.concatenate([lin[:, 0], lin[:, 1]])
     c = math.tan(limit_fraction * vehicle.pitch_limit)
-    az_max = (limit_fraction * vehicle.max_thrust / vehicle.mass
-              * math.cos(limit_fraction * vehicle.pitch_limit) - g)
-    if not math.isfinite(az_max):
-        az_max = 1e6
     vmax = vehicle.max_speed / math.sqrt(2.0)
     lo_box = np.concatenate([lin[:, 0] - trust, lin[:, 1] - trust])
     hi_box = np.concatenate([lin[:, 0] + trust, lin[:, 1] + trust])
-    lo_box[[0, n]] = hi_box[[0, n]] = lin[0]  # the start is fixed
-    if jerk_weight > 0.0:  # and it starts from hover: zero acceleration at the first knot
-        lo_box[[1, n + 1]] = hi_box[[1, n + 1]] = lin[0]
-    r_idx = [r[0] for r in rows if r[0] > 0]
-    hs = [r for r in rows if r[0] > 0]
+    box_kind = np.full(2 * n, _BOX)
+    fixed = [0, n] + ([1, n + 1] if jerk_weight > 0.0 else [])  # start, and from hover
+    lo_box[fixed] = hi_box[fixed] = np.tile(lin[0], len(fixed) // 2)
+    box_kind[fixed] = _START
+    hs = [r for r in rows if r[0] >= len(fixed) // 2]  # the fixed knots need none
+    r_idx = [r[0] for r in hs]
     H = sp.csc_matrix(
         (np.concatenate([[r[1] for r in hs], [r[2] for r in hs]]),
          (np.concatenate([np.arange(len(hs))] * 2), np.concatenate([r_idx, np.add(r_idx, n)]))),
         shape=(len(hs), 2 * n))
     h_lo = np.array([r[1] * lin[r[0], 0] + r[2] * lin[r[0], 1] + r[3] for r in hs])
-    blocks = [
-        (sp.identity(2 * n, format="csc"), lo_box, hi_box),
-        (H, h_lo, np.full(len(hs), np.inf)),
-        (sp.hstack([D2, -c * D2]), np.full(n, -np.inf), np.full(n, c * g)),
-        (sp.hstack([-D2, -c * D2]), np.full(n, -np.inf), np.full(n, c * g)),
-        (sp.hstack([Z, D2]), np.full(n, -np.inf), np.full(n, az_max)),
-        (sp.block_diag([D1, D1]), np.full(2 * (n - 1), -vmax), np.full(2 * (n - 1), vmax)),
+    normals, bounds = thrust_polygon(vehicle, limit_fraction, g)
+    knots = np.arange(n)
+    blocks = [  # (rows, lower, upper, kind of each row, knot of each row)
+        (sp.identity(2 * n, format="csc"), lo_box, hi_box, box_kind, np.tile(knots, 2)),
+        (H, h_lo, np.full(len(hs), np.inf), np.array([r[4] for r in hs], dtype=int),
+         np.array(r_idx, dtype=int)),
+        (sp.hstack([D2, -c * D2]), np.full(n, -np.inf), np.full(n, c * g),
+         np.full(n, _PITCH), knots),
+        (sp.hstack([-D2, -c * D2]), np.full(n, -np.inf), np.full(n, c * g),
+         np.full(n, _PITCH), knots),
     ]
-    A = sp.vstack([b[0] for b in blocks], format="csc")
-    lo = np.concatenate([b[1] for b in blocks])
-    hi = np.concatenate([b[2] for b in blocks])
+    for (sx, cz), b in zip(normals, bounds, strict=True):  # sx a_x + cz (a_z + g) <= b
+        blocks.append((sp.hstack([sx * D2, cz * D2]), np.full(n, -np.inf),
+                       np.full(n, b - cz * g), np.full(n, _THRUST), knots))
+    blocks.append((sp.block_diag([D1, D1]), np.full(2 * (n - 1), -vmax),
+                   np.full(2 * (n - 1), vmax), np.full(2 * (n - 1), _SPEED),
+                   np.tile(np.arange(n - 1), 2)))
+    return _Problem(P=P, q=q, A=sp.vstack([b[0] for b in blocks], format="csc"),
+                    lo=np.concatenate([b[1] for b in blocks]),
+                    hi=np.concatenate([b[2] for b in blocks]),
+                    kind=np.concatenate([b[3] for b in blocks]).astype(int),
+                    knot=np.concatenate([b[4] for b in blocks]).astype(int), n=n)
+
+
+#: OSQP settings: tight tolerances (the knots must keep centimetre slacks) and no polishing (it
+#: prints to stdout when no constraint is active). The cost is left unscaled: OSQP's own
+#: equilibration handles its 1/h^6 entries, and dividing it down made OSQP take six times as
+#: many iterations on the default scenario's path.
+_OSQP = dict(verbose=False, eps_abs=1e-7, eps_rel=1e-7, polishing=False)
+#: Iterations of the QP: a feasible corridor converges in a few hundred to a few thousand (600
+#: on the default scenario's path, 4600 round a sharp corner); a reformulation with the
+#: accelerations as variables tied by equalities (a smaller cost matrix) took 3 to 30 times as
+#: many, so the positions stay the variables. At this cap OSQP's "maximum iterations reached"
+#: (seldom "primal infeasible") takes about 0.3 s.
+MAX_ITERATIONS = 20000
+
+
+def _solve(problem: _Problem, keep: NDArray | None = None,
+           warm: NDArray | None = None) -> tuple[NDArray | None, float, str]:
+    """Solve the QP, with only the rows ``keep`` (a mask) if given: (x, or None when OSQP did
+    not solve it; solve time [s]; OSQP's status)."""
+    import osqp
+
+    A, lo, hi = problem.A, problem.lo, problem.hi
+    if keep is not None:
+        A, lo, hi = A[keep], lo[keep], hi[keep]
     solver = osqp.OSQP()
-    solver.setup(P, q, A, lo, hi, verbose=False, eps_abs=1e-7, eps_rel=1e-7, max_iter=20000,
-                 polishing=False)
+    solver.setup(problem.P, problem.q, A, lo, hi, max_iter=MAX_ITERATIONS, **_OSQP)
+    if warm is not None:
+        solver.warm_start(x=warm)
     res = solver.solve(raise_error=False)
-    if res.info.status_val not in (osqp.SolverStatus.OSQP_SOLVED,
-                                   osqp.SolverStatus.OSQP_SOLVED_INACCURATE):
-        raise PlanningError(f"no dynamically feasible trajectory fits the corridor around the "
-                            f"plan (OSQP: {res.info.status})")
-    x = np.asarray(res.x)
-    return np.column_stack([x[:n], x[n:]]), float(res.info.solve_time)
+    ok = res.info.status_val in (osqp.SolverStatus.OSQP_SOLVED,
+                                 osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
+    return (np.asarray(res.x) if ok else None), float(res.info.solve_time), res.info.status
+
+
+def _pinch(problem: _Problem, tk: NDArray) -> tuple[str, str, NDArray | None, float]:
+    """Why the QP has no solution, from the same QP without the vehicle's limits (pitch, thrust
+    and speed rows; its positions are feasible by construction: the linear path keeps them):
+    where its smoothest path asks for more than the limits allow, and by how much.
+
+    Returns (one clause, the kind of limit, that path's x or None, solve time [s]).
+    """
+    limits = np.isin(problem.kind, (_PITCH, _THRUST, _SPEED))
+    x, seconds, status = _solve(problem, keep=~limits)
+    if x is None:
+        return (f"the corridor around the path has no room (OSQP: {status})", "trust box",
+                None, seconds)
+    ax = problem.A[limits] @ x
+    excess = np.maximum(ax - problem.hi[limits], problem.lo[limits] - ax)
+    i = int(np.argmax(excess))
+    kind = KINDS[int(problem.kind[limits][i])]
+    when = float(tk[int(problem.knot[limits][i])])
+    unit = "m/s" if kind == "speed" else "m/s^2"
+    return (f"the corridor asks for more {kind} than the vehicle has at t = {when:.2f} s "
+            f"(by {float(excess[i]):.2g} {unit})", kind, x, seconds)
 
 
 def smooth_path(
@@ -228,7 +343,7 @@ def smooth_path(
 
     Raises
     ------
-    PlanningError
+    SmoothingError
         When no attempt gives a trajectory that stays inside the region, clear of obstacles,
         above ``ttc_min`` and within the vehicle limits; the message gives the last failure.
     """
@@ -243,33 +358,35 @@ def smooth_path(
     lin = np.column_stack([np.interp(tk, t, xz[:, 0]), np.interp(tk, t, xz[:, 1])])
     trust, limits, slack = settings.trust, settings.limit_fraction, settings.slack
     weight = settings.deviation_weight
-    qp_time, problem = 0.0, ""
+    qp_time, problem, warm = 0.0, "", None
     for attempt in range(1, settings.attempts + 1):
         rows = _halfspaces(tk, lin, region, obstacles, uav_radius, slack, settings.near)
-        try:
-            knots, solve_time = _solve_qp(lin, rows, trust, h, vehicle, g, limits, weight,
-                                          settings.jerk_weight)
-        except PlanningError as exc:  # no room: widen the box, come closer to the borders
-            problem, kind = str(exc), "qp"
+        qp = _problem(lin, rows, trust, h, vehicle, g, limits, weight, settings.jerk_weight)
+        x, seconds, _ = _solve(qp, warm=warm)
+        qp_time += seconds
+        if x is None:  # no room for the vehicle's limits in the corridor: where, and which?
+            problem, kind, warm, seconds = _pinch(qp, tk)
+            qp_time += seconds
         else:
-            qp_time += solve_time
+            warm = x
+            knots = np.column_stack([x[:n], x[n:]])
             report, problem, kind = _check(tk, knots, h, region, obstacles, uav_radius, ttc_min,
                                            vehicle, settings.check_dt, g)
             if not problem:
                 return SmoothingReport(**{**report, "attempts": attempt, "qp_seconds": qp_time})
         # adapt to what went wrong, then try again
-        if kind == "qp":
+        if kind in ("trust box", "pitch", "thrust", "speed"):  # wider box, closer to borders
             trust /= settings.tighten
             slack *= 0.5
-        elif kind == "limits":
+        elif kind == "limits":  # the spline between the knots broke a limit
             limits *= settings.tighten
-        elif kind in ("region", "obstacle"):
+        elif kind in ("region", "obstacle"):  # the spline left the corridor between knots
             slack = 2.0 * slack + 0.01
             trust *= settings.tighten
         else:  # time to collision: let the path follow its own plan less tightly
             weight *= 0.1
-    raise PlanningError(f"no flyable trajectory after {settings.attempts} attempts; the last: "
-                        f"{problem}")
+    raise SmoothingError(f"smoothing infeasible: {problem} (after {settings.attempts} QP "
+                         f"attempts)", kind)
 
 
 def _check(tk, knots, h, region, obstacles, uav_radius, ttc_min, vehicle, check_dt, g):
@@ -277,8 +394,9 @@ def _check(tk, knots, h, region, obstacles, uav_radius, ttc_min, vehicle, check_
     v_end = (knots[-1] - knots[-2]) / h
     traj = BaseTrajectory.from_waypoints(tk, knots, vehicle, check=False, dt=check_dt,
                                          v_end=v_end, g=g)
-    margin = min(region.margin(float(a), float(b), float(c))
-                 for a, b, c in zip(traj.t, traj.x, traj.z, strict=True))
+    margins = np.array([region.margin(float(a), float(b), float(c))
+                        for a, b, c in zip(traj.t, traj.x, traj.z, strict=True)])
+    margin = float(margins.min())
     clear = np.full(traj.t.size, np.inf)
     for obs in obstacles:
         clear = np.minimum(clear, obs.signed_distance(traj.t, traj.xz) - uav_radius)
@@ -294,14 +412,17 @@ def _check(tk, knots, h, region, obstacles, uav_radius, ttc_min, vehicle, check_
     try:
         check_limits(traj, vehicle, g=g)
     except TrajectoryLimitError as exc:
-        return report, f"the smoothed trajectory breaks a limit: {exc}", "limits"
+        return report, f"the trajectory breaks the {exc.limit} limit at t = {exc.time:.2f} s", \
+            "limits"
     if margin <= 0.0:
-        return report, f"the smoothed trajectory leaves the region (margin {margin:.4f} m)", \
-            "region"
+        k = int(np.argmin(margins))
+        return report, (f"the trajectory leaves the region at t = {traj.t[k]:.2f} s (by "
+                        f"{-100.0 * margin:.1f} cm)"), "region"
     if min_clear <= 0.0:
-        return report, (f"the smoothed trajectory touches an obstacle (clearance "
-                        f"{min_clear:.4f} m)"), "obstacle"
+        k = int(np.argmin(clear))
+        return report, (f"the trajectory touches an obstacle at t = {traj.t[k]:.2f} s (by "
+                        f"{-100.0 * min_clear:.1f} cm)"), "obstacle"
     if worst_ttc < ttc_min:
-        return report, (f"the smoothed trajectory's time to collision {worst_ttc:.3f} s is below "
-                        f"{ttc_min} s"), "ttc"
+        return report, (f"the trajectory's time to collision {worst_ttc:.2f} s is below "
+                        f"ttc_min {ttc_min} s"), "ttc"
     return report, "", ""

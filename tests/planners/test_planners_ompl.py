@@ -1,12 +1,13 @@
 """Space-time planning with OMPL: validity of the plan, determinism, errors."""
 
+import re
 from dataclasses import dataclass
 
 import numpy as np
 import pytest
 from sliding_box import SlidingBox
 
-from planners.errors import InvalidParameterError, PlanningError
+from planners.errors import InvalidParameterError, NoPathError, SmoothingError, StartError
 from planners.obstacles import BoxObstacle, CircleObstacle
 from planners.ompl_planner import (
     ALGORITHMS,
@@ -137,18 +138,37 @@ def test_bad_settings_raise(kwargs):
         PlannerSettings(**kwargs)
 
 
-def test_impossible_region_raises_planning_error():
-    # the region runs away at 2 m/s, twice the UAV's vmax
+def test_impossible_region_raises_no_path_error_with_its_proof():
+    """The region runs away at 2 m/s, twice the UAV's vmax: three fresh trees of 200
+    iterations find nothing, and the one-line message says why no path exists at all."""
     runaway = SlidingBox(vx=2.0, t1=4.0)
-    # three fresh trees of 200 iterations each
-    with pytest.raises(PlanningError,
-                       match="no exact solution with RRTstar after 600 iterations in 3 attempt"):
+    with pytest.raises(NoPathError) as info:
         plan(runaway, START, (), PlannerSettings(iterations=200, uav_radius=0.3, vmax=1.0))
+    message = str(info.value)
+    assert re.fullmatch(
+        r"no path found: no position reachable at 1\.0 m/s from the start is free at "
+        r"t = \d\.\d\d s \(unreachable; RRTstar found no exact solution in 3 tree\(s\) "
+        r"\(600 iterations, \d+\.\d s, seed 0\)\)", message), message
 
 
-def test_start_inside_an_obstacle_raises_planning_error():
-    with pytest.raises(PlanningError, match="collides"):
+def test_a_crossing_wall_that_closes_the_region_is_named_with_its_time():
+    """A wall sweeping through the whole box from t = 6.1 s: no path, and the message says when."""
+    wall = BoxObstacle((-6.0, 2.0), (4.0, 6.0), (1.5, 0.0))
+    with pytest.raises(NoPathError, match=r"^no path found: no point of the region is clear of "
+                                          r"the obstacles at t = \d\.\d\d s \(region closed; "):
+        plan(REGION, START, (wall,), PlannerSettings(**{**SETTINGS.__dict__, "attempts": 1}))
+
+
+def test_start_inside_an_obstacle_raises_start_error():
+    with pytest.raises(StartError, match=r"^invalid start: \(1\.000, 2\.000\) m at t0 = 0\.0 s "
+                                         r"collides with an obstacle"):
         plan(REGION, START, (CircleObstacle(START, 0.2),), SETTINGS)
+
+
+def test_start_outside_the_region_raises_start_error():
+    with pytest.raises(StartError, match=r"^invalid start: .* is outside the region \(margin "
+                                         r"-0\.500 m\)$"):
+        plan(REGION, (1.0, 4.0), (), SETTINGS)
 
 
 def _motion(p1, t1, p2, t2, obstacles, **kw):
@@ -260,7 +280,7 @@ def test_a_path_that_cannot_be_smoothed_gives_way_to_the_next_attempt(monkeypatc
     def first_fails(*args):
         calls.append(args[0].size)
         if len(calls) == 1:
-            raise PlanningError("no flyable trajectory (made up)")
+            raise SmoothingError("smoothing infeasible: made up (after 6 QP attempts)")
         return real(*args)
 
     monkeypatch.setattr(op, "_smooth", first_fails)
@@ -268,5 +288,7 @@ def test_a_path_that_cannot_be_smoothed_gives_way_to_the_next_attempt(monkeypatc
     res = plan(REGION, START, OBSTACLES, settings)
     assert len(calls) == 2 and res.status == "Exact solution"
     calls.clear()
-    with pytest.raises(PlanningError, match=r"no flyable plan .* in 1 attempt.*made up"):
+    with pytest.raises(SmoothingError) as info:
         plan(REGION, START, OBSTACLES, PlannerSettings(**{**settings.__dict__, "attempts": 1}))
+    assert str(info.value) == ("smoothing infeasible: made up (1 searched path(s) tried, "
+                               "RRTstar, seed 3)")

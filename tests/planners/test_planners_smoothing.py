@@ -1,13 +1,14 @@
 """Minimum-acceleration smoothing of a planned path by QP (OSQP)."""
 
+import re
 from dataclasses import dataclass
 
 import numpy as np
 import pytest
 
-from planners.errors import PlanningError, TrajectoryLimitError
+from planners.errors import SmoothingError, TrajectoryLimitError
 from planners.obstacles import CircleObstacle
-from planners.smoothing import SmoothingSettings, smooth_path
+from planners.smoothing import SmoothingSettings, smooth_path, thrust_polygon
 from planners.trajectory import BaseTrajectory, G, VehicleLimits, check_limits
 
 VEHICLE = VehicleLimits(mass=2.0, max_thrust=30.0, pitch_limit=0.6, max_speed=2.0)
@@ -64,12 +65,46 @@ def test_obstacle_constraints_are_kept():
 
 
 def test_impossible_corridor_fails_clearly():
-    """A thin strip and a demand to stop dead from 1.9 m/s: no flyable trajectory exists."""
+    """A thin strip and a demand to stop dead from 1.9 m/s: no flyable trajectory exists, and
+    the one-line message names the limit that the corridor asks too much of, and when."""
     t = np.array([0.0, 1.0, 1.05])
     xz = np.array([[0.0, 2.0], [1.9, 2.0], [1.9, 2.0]])
-    with pytest.raises(PlanningError, match="no dynamically feasible trajectory|smoothed"):
+    with pytest.raises(SmoothingError) as info:
         smooth_path(t, xz, Strip(1.98, 2.02), (), 0.3, 1.0, VEHICLE,
                     SmoothingSettings(trust=0.01))
+    message = str(info.value)
+    assert re.fullmatch(r"smoothing infeasible: the corridor asks for more (pitch|thrust|speed) "
+                        r"than the vehicle has at t = \d\.\d\d s \(by [0-9.e+-]+ m/s(\^2)?\) "
+                        r"\(after 6 QP attempts\)", message), message
+    assert "\n" not in message
+
+
+def test_heavy_vehicle_hovers_within_its_thrust():
+    """A vehicle that needs 82 % of its thrust to hover (the heavy arm's 2.5 kg on 30 N): the
+    thrust bound scales the part above hover, so a gentle path still smooths (the pitch cone
+    clipped at T_max cos(pitch_max) held it below its own weight, an infeasible QP)."""
+    heavy = VehicleLimits(mass=2.5, max_thrust=30.0, pitch_limit=0.6, max_speed=2.0)
+    assert 0.9 * heavy.max_thrust * np.cos(0.9 * heavy.pitch_limit) < heavy.mass * G
+    t = np.array([0.0, 4.0, 8.0])
+    xz = np.array([[0.0, 2.0], [1.5, 2.3], [3.0, 2.0]])
+    rep = smooth_path(t, xz, Strip(), (), 0.3, 1.0, heavy)
+    check_limits(rep.trajectory, heavy)
+    assert rep.attempts == 1
+    assert rep.max_thrust == pytest.approx(heavy.mass * G, rel=0.05)
+
+
+def test_thrust_polygon_is_inside_the_cone_and_disc_and_holds_the_hover():
+    vehicle = VehicleLimits(mass=2.5, max_thrust=30.0, pitch_limit=0.6, max_speed=2.0)
+    normals, bounds = thrust_polygon(vehicle, 0.9)
+    # the polygon's vertices (chord ends) lie on the arc of radius g + 0.9 (T/m - g)
+    radius = G + 0.9 * (vehicle.max_thrust / vehicle.mass - G)
+    phi = np.linspace(-0.54, 0.54, normals.shape[0] + 1)
+    ends = radius * np.column_stack([np.sin(phi), np.cos(phi)])
+    assert np.all(normals @ ends.T <= bounds[:, None] + 1e-9)
+    assert np.all(np.hypot(*ends.T) <= vehicle.max_thrust / vehicle.mass)
+    assert np.all(normals @ np.array([0.0, G]) < bounds)  # hover is inside
+    # and nothing of it tilts past the (scaled) pitch limit
+    assert np.all(np.abs(np.arctan2(ends[:, 0], ends[:, 1])) <= 0.54 + 1e-12)
 
 
 def test_jerk_term_lowers_the_pitch_acceleration_and_starts_level():

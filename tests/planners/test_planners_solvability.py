@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from sliding_box import SlidingBox
 
-from planners.errors import PlanningError
+from planners.errors import NoPathError
 from planners.obstacles import BoxObstacle, CircleObstacle
 from planners.ompl_planner import PlannerSettings, evaluate_path, plan
 from planners.solvability import certify, find_blocking, find_witness
@@ -24,7 +24,9 @@ def test_a_slice_covered_by_an_obstacle_is_proven_closed_and_the_planner_fails_t
     assert 3.5 < t_closed <= 4.25
     cert = certify(SlidingBox(vx=0.0), START, (SWEEPER,), SETTINGS)
     assert cert.verdict == "blocked" and cert.solvable is False and cert.t.size == 0
-    with pytest.raises(PlanningError, match="no exact solution"):
+    with pytest.raises(NoPathError, match=r"^no path found: no point of the region is clear of "
+                                          r"the obstacles at t = \d\.\d\d s \(region closed; "
+                                          r"RRTstar found no exact solution in"):
         plan(SlidingBox(vx=0.0), START, (SWEEPER,), SETTINGS)
 
 
