@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import math
 import re
 import subprocess
 import sys
 from dataclasses import replace
 
+import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -18,6 +20,22 @@ from uavarm.urdf_gen import DEFAULT, to_urdf
 
 GOOD = to_urdf(DEFAULT)
 GOOD_BODY_ROOT = to_urdf(replace(DEFAULT, base_joints=False))
+_ROTORS = "".join(
+    f'  <link name="rotor{k}">\n    <inertial>\n      <mass value="0.05"/>\n'
+    f'      <inertia ixx="1e-5" ixy="0" ixz="0" iyy="1e-5" iyz="0" izz="2e-5"/>\n'
+    f'    </inertial>\n    <visual><geometry><mesh filename="package://nowhere/rotor.dae"/>'
+    f'</geometry></visual>\n  </link>\n'
+    f'  <joint name="rotor{k}_joint" type="fixed">\n    <origin xyz="{x} {y} 0.02" rpy="0 0 0"/>\n'
+    f'    <parent link="body"/>\n    <child link="rotor{k}"/>\n  </joint>\n'
+    for k, (x, y) in enumerate(((0.2, 0.2), (0.2, -0.2), (-0.2, 0.2), (-0.2, -0.2))))
+# a published model's idioms: rotor links and an IMU frame fixed to the body, mesh visuals that
+# are not there, an EE frame with an explicit all-zero inertial
+PUBLISHED_STYLE = GOOD_BODY_ROOT.replace(
+    '  <link name="ee"/>\n',
+    '  <link name="ee">\n    <inertial>\n      <mass value="0.0"/>\n      <inertia ixx="0" '
+    'ixy="0" ixz="0" iyy="0" iyz="0" izz="0"/>\n    </inertial>\n  </link>\n'
+    '  <link name="imu"/>\n  <joint name="imu_joint" type="fixed">\n    <parent link="body"/>'
+    '\n    <child link="imu"/>\n  </joint>\n' + _ROTORS)
 
 
 def _load(text: str, **kw) -> AerialManipulator:
@@ -138,6 +156,59 @@ def test_cli_error_has_no_traceback(tmp_path):
     assert res.stderr.strip().count("\n") == 0 and "not valid XML" in res.stderr
 
 
+def test_published_idioms_load():
+    """Rotor links and a sensor frame fixed to the body fold into it; missing meshes are
+    ignored; an all-zero inertial is a massless frame."""
+    r = _load(PUBLISHED_STYLE)
+    plain = _load(GOOD_BODY_ROOT)
+    assert r.ee_frame == "ee" and r.n_arm == 2 and r.axis_projection == 0.0
+    assert r.body_mass == pytest.approx(plain.body_mass + 0.2, abs=1e-12)
+    assert r.arm_mass == pytest.approx(plain.arm_mass, abs=1e-12)
+    np.testing.assert_allclose(r.link_lengths, plain.link_lengths, atol=1e-12)
+
+
+@pytest.mark.parametrize("tilt, ok", [(5e-4, True), (2e-3, False)])
+def test_axis_tolerance_projects_and_reports(tilt, ok):
+    """An elbow axis tilted by less than 1e-3 rad off y is taken as y, and the model says by
+    how much; more is refused with a line that says how to lock the joint."""
+    text = GOOD.replace('<child link="link2"/>\n    <axis xyz="0 1 0"/>',
+                        f'<child link="link2"/>\n    <axis xyz="{math.sin(tilt)} '
+                        f'{math.cos(tilt)} 0"/>')
+    if ok:
+        r = _load(text)
+        assert r.axis_projection == pytest.approx(tilt, rel=1e-6)
+        ref = _load(GOOD)
+        q = r.configuration((0.1, 1.0, 0.1), (0.3, -0.4))
+        np.testing.assert_allclose(r.ee_position(q), ref.ee_position(q), atol=1e-12)
+        np.testing.assert_allclose(r.mass_matrix(q), ref.mass_matrix(q), atol=1e-9)
+    else:
+        with pytest.raises(ModelError, match=r"arm joint 'elbow' rotates about .*--lock elbow=0"):
+            _load(text)
+
+
+def test_branching_arm_is_refused_unless_the_branch_is_locked():
+    finger = ('  <link name="finger">\n    <inertial>\n      <mass value="0.01"/>\n      '
+              '<inertia ixx="1e-6" ixy="0" ixz="0" iyy="1e-6" iyz="0" izz="1e-6"/>\n    '
+              '</inertial>\n  </link>\n  <joint name="finger_joint" type="revolute">\n    '
+              '<origin xyz="0 0 0.2" rpy="0 0 0"/>\n    <parent link="link2"/>\n    '
+              '<child link="finger"/>\n    <axis xyz="1 0 0"/>\n    <limit lower="-0.5" '
+              'upper="0.5" effort="1" velocity="1"/>\n  </joint>\n</robot>')
+    text = GOOD.replace("</robot>", finger)
+    with pytest.raises(ModelError, match=r"joint 'finger_joint' .*the arm branches.*"
+                                         r"--lock finger_joint=0"):
+        _load(text, ee_frame="ee")
+    r = _load(text, ee_frame="ee", lock={"finger_joint": 0.0})
+    assert r.n_arm == 2 and r.locked == (("finger_joint", 0.0),)
+
+
+def test_urdf_with_too_many_links_is_refused_quickly():
+    links = "".join(f'<link name="l{k}"/><joint name="j{k}" type="fixed"><parent link="'
+                    f'{"body" if k == 0 else f"l{k - 1}"}"/><child link="l{k}"/></joint>'
+                    for k in range(5000))
+    with pytest.raises(ModelError, match=r"at most 1000"):
+        _load(GOOD.replace("</robot>", links + "</robot>"))
+
+
 # --------------------------------------------------------------------------- fuzzing
 _ATTR = re.compile(r'(\w+)="([^"]*)"')
 _ELEMENT = re.compile(r"<(link|joint|inertial|mass|inertia|origin|axis|limit|parent|child)\b[^>]*"
@@ -145,14 +216,15 @@ _ELEMENT = re.compile(r"<(link|joint|inertial|mass|inertia|origin|axis|limit|par
 _VALUES = st.one_of(
     st.sampled_from(["0", "-1", "1e308", "nan", "inf", "", "abc", "0 1", "1 0 0", "0 -1 0",
                      "0 0 1", "world", "body", "link1", "ee", "fixed", "prismatic", "revolute",
-                     "continuous", "floating", "planar", "1 2 3 4"]),
+                     "continuous", "floating", "planar", "1 2 3 4", "1.5708 1.5708 0",
+                     "1.5708 0 0", "0 0.0005 0", "0 0.01 0", "0.0", "package://x/y.dae"]),
     st.floats(allow_nan=True, allow_infinity=True).map(repr),
     st.text(max_size=6))
 
 
 @st.composite
 def mutated_urdf(draw):
-    text = draw(st.sampled_from([GOOD, GOOD_BODY_ROOT]))
+    text = draw(st.sampled_from([GOOD, GOOD_BODY_ROOT, PUBLISHED_STYLE]))
     for _ in range(draw(st.integers(1, 4))):
         kind = draw(st.sampled_from(["attr", "attr", "drop", "dup", "cut", "swap"]))
         if len(_ATTR.findall(text)) < 2 or not _ELEMENT.search(text):
