@@ -48,7 +48,8 @@ def test_failed_stage_is_named_and_the_report_still_lands(tmp_path, capsys):
     assert main(["report", str(scen), "--out", str(out), "--quick", "--quiet", "--json"]) == 1
     captured = capsys.readouterr()
     metrics = json.loads(captured.out)
-    assert set(metrics["failed"]) == {"plan", "train", "table1", "compare", "instability"}
+    assert set(metrics["failed"]) == {"plan", "train", "table1", "compare",
+                                      "compare_three_joint", "instability"}
     assert "no exact solution" in metrics["failed"]["plan"]
     assert metrics["failed"]["train"] == "skipped: needs plan"
     assert "stage plan failed" in captured.err

@@ -239,6 +239,13 @@ def _stage_compare(w: _Writer, ctx: dict, opts: ReportOptions) -> None:
            f"the base and the arm's reaction acts on it, *gusts*: wind gusts on the body. The "
            f"DP optimum is the grid rollout of the Q-learner's MDP. All URDF variants and more "
            f"conditions: `uavarm compare {w.spec}`. Data: [compare.csv](compare.csv).\n")
+    header, table = _compare_rows_table(rows)
+    w.text(_table(header, table))
+    w.csv("compare", header, table)
+
+
+def _compare_rows_table(rows: list[dict]) -> tuple[list[str], list[list[Any]]]:
+    """The comparison's table: header and one row per (controller, condition)."""
     header = ["controller", "condition", "completed", "RMSE [m]", "ADE [m]", "accuracy [%]",
               "max abs(τ) [N m]", "effort mean Στ² [N² m²]", "step [ms]",
               "set-up/training [s]"]
@@ -249,8 +256,35 @@ def _stage_compare(w: _Writer, ctx: dict, opts: ReportOptions) -> None:
         table.append([r["controller"], r["condition"], done, r["rmse_m"], r["ade_m"],
                       r["accuracy_pct"], r["max_abs_tau_Nm"], r["effort_Nm2"], r["step_ms"],
                       r["setup_s"]])
+    return header, table
+
+
+THREE_JOINT = "quadrotor_3link"  # the shipped 3-joint variant the report compares too
+
+
+def _stage_three_joint(w: _Writer, ctx: dict, opts: ReportOptions) -> None:
+    from uavarm.experiments import COMPARE_CONDITIONS, compare_controllers
+    from uavarm.planning import plan_scenario
+    from uavarm.scenario import scenario_for_robot
+
+    sc = scenario_for_robot(THREE_JOINT)
+    sp = plan_scenario(sc)
+    conditions = tuple(c for c in COMPARE_CONDITIONS if c[0] in ("prescribed", "free"))
+    rows = compare_controllers(sc, sp.trajectory, conditions=conditions,
+                               episodes=opts.episodes, duration=opts.duration)
+    ctx["metrics"]["compare_three_joint"] = {"scenario": sc.name, "robot": sc.robot,
+                                             "rows": rows}
+    w.text(f"### The 3-joint arm on its own plan\n\nThe shipped `{THREE_JOINT}` (links 0.4, "
+           f"0.3 and 0.2 m: the default's reach and arm mass over three joints) on the embedded "
+           f"task `{sc.name}`, planned for its own arm; its Q-learner has {sc.learning.bins} "
+           f"bins per joint ({sc.learning.bins}³ states per step, against "
+           f"{w.scenario.learning.bins}² above), the MPC and the baseline work on the full "
+           f"joint space, and its IK takes the posture nearest the previous one. "
+           f"`uavarm compare` runs every shipped variant on its task. Data: "
+           f"[compare_three_joint.csv](compare_three_joint.csv).\n")
+    header, table = _compare_rows_table(rows)
     w.text(_table(header, table))
-    w.csv("compare", header, table)
+    w.csv("compare_three_joint", header, table)
 
 
 def _stage_instability(w: _Writer, ctx: dict, opts: ReportOptions) -> None:
@@ -321,6 +355,7 @@ STAGES: dict[str, tuple[Callable, tuple[str, ...]]] = {
     "train": (_stage_train, ("plan",)),
     "table1": (_stage_table1, ("plan",)),
     "compare": (_stage_compare, ("plan",)),
+    "compare_three_joint": (_stage_three_joint, ("compare",)),
     "instability": (_stage_instability, ("plan",)),
 }
 
