@@ -211,7 +211,8 @@ def table_sizes(n_arm: int, bins: int, n_samples: int, chunk: int = 16) -> Table
            + 8 * K * A * (n + P + 1))  # joint rates and their products
     build = (8 * n * S + 80 * S  # grid indices, body-frame EE, one step's distances
              + 3 * S * A  # on-grid test
-             + 9 * _tau_block(S, A, chunk) * S * A  # torques of a block of steps
+             + (9 * _tau_block(S, A, chunk) if n == 2  # torques of a block of steps
+                else 8 * 2 + 17) * S * A  # rate terms of one joint, one step's buffers
              + packed)  # the fingerprint's packing
     learner = (10 * K * S * A  # Q (float64) and visits (uint16)
                + word_bytes * words * K * S + packed  # bit sets and their packing
@@ -575,6 +576,41 @@ def _check_reachable(robot: AerialManipulator, target: NDArray, pose: NDArray, t
     return start, branches
 
 
+def _mask_torques(mask: NDArray, acc_coef: NDArray, quad_coef: NDArray, u: NDArray,
+                  pitch_rate: NDArray, dt: NDArray, unit: NDArray, limit: NDArray) -> None:
+    """``mask &= |tau| <= limit`` for every step, state, action and joint, in place.
+
+    With ``omega = unit / dt_k`` (``unit``: (A, n) joint motion [rad] of each action), the
+    torque of joint j is ``C00 w0^2 + A u_k + (w0 / dt_k) L[s, a] + Q[s, a] / dt_k^2``: ``w0``
+    the pitch rate, ``L`` the terms of ``w0 omega_i`` and ``Q`` those of ``omega_i omega_l`` of
+    a unit control period, both (S, A) and computed once. Each step is then a few elementwise
+    passes over reused (S, A) buffers.
+    """
+    S, na, _ = acc_coef.shape
+    A = unit.shape[0]
+    zero = np.zeros((A, 1))
+    quad_prods = _products(np.concatenate((zero, unit), axis=1))  # w0 = 0: no w0 terms
+    lin_prods = np.zeros_like(quad_prods)
+    lin_prods[:, na + 1:2 * na + 1] = unit  # the products (w0, omega_i) with w0 = 1
+    tau = np.empty((S, A))
+    tmp = np.empty((S, A))
+    ok = np.empty((S, A), dtype=bool)
+    for j in range(na):
+        quad_j = quad_coef[:, j]  # (S, P)
+        lin = quad_j @ lin_prods.T  # (S, A) [N m per rad/s x rad]
+        sq = quad_j @ quad_prods.T  # (S, A) [N m per rad^2]
+        for k in range(dt.size):
+            w0, inv = pitch_rate[k], 1.0 / dt[k]
+            np.multiply(sq, inv * inv, out=tau)
+            np.multiply(lin, w0 * inv, out=tmp)
+            tau += tmp
+            tau += (quad_j[:, 0] * (w0 * w0) + acc_coef[:, j] @ u[k])[:, None]
+            np.abs(tau, out=tau)
+            np.less_equal(tau, limit[j], out=ok)
+            mask[k] &= ok
+        del lin, sq
+
+
 def build_mdp(robot: AerialManipulator, target: Target, base: BaseTrajectory,
               spec: MdpSpec | None = None, *, chunk: int = 16) -> ArmMdp:
     """Tabulate the MDP of ``robot`` tracking ``target`` while the base flies ``base``.
@@ -662,15 +698,18 @@ def build_mdp(robot: AerialManipulator, target: Target, base: BaseTrajectory,
     mask[:] = on_grid[None]
     mask &= slow[:, None, :]
     del on_grid
-    block = _tau_block(S, A, chunk)
-    for k0 in range(0, K, block):
-        k1 = min(K, k0 + block)
-        for j in range(na):  # one joint at a time keeps the temporaries at (block, S, A)
-            tau = np.einsum("sp,kap->ksa", quad_coef[:, j], prods[k0:k1])
-            tau += np.einsum("sc,kc->ks", acc_coef[:, j], u[k0:k1])[:, :, None]
-            np.abs(tau, out=tau)
-            mask[k0:k1] &= tau <= limit[j]
-            del tau
+    if na == 2:  # as the 2-joint tables were always built: einsum over blocks of steps
+        block = _tau_block(S, A, chunk)
+        for k0 in range(0, K, block):
+            k1 = min(K, k0 + block)
+            for j in range(na):  # one joint at a time keeps the temporaries at (block, S, A)
+                tau = np.einsum("sp,kap->ksa", quad_coef[:, j], prods[k0:k1])
+                tau += np.einsum("sc,kc->ks", acc_coef[:, j], u[k0:k1])[:, :, None]
+                np.abs(tau, out=tau)
+                mask[k0:k1] &= tau <= limit[j]
+                del tau
+    else:  # the rate terms split by the pitch rate: elementwise per step, no product sums
+        _mask_torques(mask, acc_coef, quad_coef, u, rate[:K, 2], dt, steps * width, limit)
 
     start = int(sum(np.argmin(np.abs(grid[j] - start_angles[j])) * strides[j]
                     for j in range(na)))
