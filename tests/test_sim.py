@@ -10,12 +10,14 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from planners.trajectory import BaseTrajectory, VehicleLimits
-from uavarm.control.arm import ComputedTorqueArm
+from uavarm.control.arm import ComputedTorqueArm, ramp_gains
 from uavarm.disturbance import Disturbance, scale_arm_mass
 from uavarm.errors import SimulationError, UnreachableError
+from uavarm.model import AerialManipulator
 from uavarm.robots import load_robot
 from uavarm.sim import SimSettings, check_base_trajectory, simulate
 from uavarm.targets import Target
+from uavarm.urdf_gen import VariantParameters, to_urdf
 
 LIMITS = VehicleLimits(3.0, 30.0, 0.6, 2.0)
 
@@ -189,3 +191,128 @@ def test_compensated_base_beats_reactive_with_the_heavy_arm(robot):
     assert runs["compensated"].completed  # the reactive one may leave the arm's reach
     assert (runs["compensated"].max_base_deviation_m * 3.0
             < runs["reactive"].max_base_deviation_m)
+
+
+# ------------------------------------------------------------------ arms of 1 to 5 joints
+LIGHT = dict(link_lengths=(0.3, 0.2), link_masses=(0.2, 0.1))  # [m], [kg]: the last repeated
+
+
+def _arm(n, **kw):
+    """The shipped 3-joint variant, else a light arm of ``n`` joints (:data:`LIGHT`, the
+    default variant's other parameters, and ``kw``): its shoulder holds it within its effort
+    limit."""
+    if n == 3 and not kw:
+        return load_robot("quadrotor_3link")
+    return AerialManipulator.from_xml(to_urdf(VariantParameters(**LIGHT, **kw).with_links(n)))
+
+
+def _wiggle(robot, q_arm, k=20, accel=1.0):
+    """Open-loop torque wiggles (k, n_arm) [N m], each joint on its own phase and scaled by the
+    inertia it shows at ``q_arm`` (the inverse of its entry of the inverse arm mass matrix),
+    about ``accel`` [rad/s^2] of each."""
+    M = robot.mass_matrix(robot.configuration((0.0, 1.5, 0.0), q_arm))[3:, 3:]
+    n = robot.n_arm
+    return accel / np.diag(np.linalg.inv(M)) * np.sin(np.arange(k)[:, None]
+                                                      + 1.3 * np.arange(n)[None, :])
+
+
+class SoftHold:
+    """Computed torque (RNEA, the base's planned acceleration) of a soft PD toward ``q0`` plus
+    a wiggle: a torque law of the state at the step alone, which an ODE integration can
+    repeat, and one that keeps every joint of any arm moving gently."""
+
+    name = "soft-hold"
+
+    def __init__(self, robot, base, q0, wiggle=10.0):
+        self.robot, self.base, self.q0 = robot, base, np.asarray(q0, dtype=float)
+        self.initial_arm = self.q0
+        self.wiggle = wiggle  # [rad/s^2]
+
+    def reset(self):
+        pass
+
+    def torque(self, k, q, v):
+        """Torque (n_arm,) [N m] of arm step ``k`` at the full state (q, v)."""
+        b = self.base.at(0.05 * k)
+        k1, k2 = ramp_gains(0.05, 0.3)  # stiff enough for the upright outer links
+        a_arm = (-k1 * (q[3:] - self.q0) - k2 * v[3:]
+                 + self.wiggle * np.sin(k + 1.3 * np.arange(self.robot.n_arm)))
+        return self.robot.inverse_dynamics(q, v, np.concatenate(([b.xdd, b.zdd, b.pitchdd],
+                                                                 a_arm)))[3:]
+
+    def step(self, t, q_arm, v_arm, base):
+        return self.torque(int(round(t / 0.05)), np.concatenate((base[:3], q_arm)),
+                           np.concatenate((base[3:], v_arm)))
+
+
+@pytest.mark.parametrize("n", [1, 3, 5])
+def test_prescribed_mode_is_the_arm_only_dynamics_for_any_arm(n):
+    """As for two joints: the simulated arm on a prescribed base equals scipy's tight
+    integration of the arm-only dynamics under the same torque law."""
+    robot = _arm(n)
+    base = _cruise()
+    q0 = 0.4 * np.cos(np.arange(n))
+    target = _target_following(robot, base, q0, 1.0)
+    ctl = SoftHold(robot, base, q0)
+    r = simulate(robot, base, target, ctl,
+                 SimSettings(base_mode="prescribed", integrator="rk4", reach_tolerance=np.inf,
+                             joint_tolerance=np.inf), base_control=None)
+    assert r.completed and r.q.shape[1] == 3 + n and r.tau_arm.shape[1] == n
+
+    def full(t, y):
+        b = base.at(t)
+        return (robot.configuration((b.x, b.z, b.pitch), y[:n]),
+                np.concatenate(([b.xd, b.zd, b.pitchd], y[n:])), b)
+
+    def f(t, y, tau):
+        q, v, b = full(t, y)
+        a = robot.arm_forward_dynamics(q, v, np.array([b.xdd, b.zdd, b.pitchdd]), tau)
+        return np.concatenate((y[n:], a))
+
+    y = np.concatenate((q0, np.zeros(n)))
+    for k in range(20):
+        tau = ctl.torque(k, *full(0.05 * k, y)[:2])
+        y = solve_ivp(f, (0.05 * k, 0.05 * (k + 1)), y, method="DOP853", rtol=1e-11,
+                      atol=1e-12, args=(tau,)).y[:, -1]
+    assert np.ptp(r.q[:, 3:], axis=0).min() > 0.03  # every joint moved
+    np.testing.assert_allclose(r.q[-1, 3:], y[:n], atol=2e-6)
+    np.testing.assert_allclose(r.v[-1, 3:], y[n:], atol=2e-5)
+
+
+@pytest.mark.parametrize("n", [1, 3, 5])
+def test_free_mode_conserves_momentum_for_any_arm(n):
+    robot = _arm(n, pitch_limit=3.0)  # the light body pitches far: no pitch event
+    robot.model.gravity.linear = np.zeros(3)  # this test's own copy of the model
+    base = BaseTrajectory.from_waypoints([0.0, 1.0], [[0.0, 1.5], [0.2, 1.5]], LIMITS,
+                                         check=False, v_start=(0.2, 0.0), v_end=(0.2, 0.0))
+    q0 = 0.4 * np.cos(np.arange(n))
+    target = _target_following(robot, base, q0, 1.0)
+    r = simulate(robot, base, target, Replay(_wiggle(robot, q0), q0),
+                 SimSettings(integrator="rk4", joint_tolerance=np.inf,
+                             reach_tolerance=np.inf), base_control=None, duration=0.5)
+    assert r.completed, r.events
+    data = robot.model.createData()
+    h = np.array([pin.computeCentroidalMomentum(robot.model, data, q, v).vector
+                  for q, v in zip(r.q, r.v, strict=True)])
+    assert np.ptp(r.q[:, 3:], axis=0).min() > 0.01 and np.ptp(r.base[:, 2]) > 1e-3
+    for i in (0, 2, 4):  # linear x, z and angular y
+        assert np.ptp(h[:, i]) < 1e-6, (i, np.ptp(h[:, i]))
+
+
+# measured on 3 s of the cruise (mm): prescribed 1.65, free 1.67, free with the reactive base 1.66
+@pytest.mark.parametrize("mode, base_control", [("prescribed", "compensated"),
+                                                ("free", "compensated"),
+                                                ("free", "reactive")])
+def test_three_joint_baseline_tracks_on_a_cruise(mode, base_control):
+    robot = _arm(3)
+    base = _cruise(3.0, 0.6)
+    target = _target_following(robot, base, robot.ik((0.35, 0.6)), 3.0)
+    target = Target(target.t, target.p + 0.05 * np.sin(target.t)[:, None],
+                    target.v + 0.05 * np.cos(target.t)[:, None])  # the EE moves in the body
+    arm = ComputedTorqueArm(robot, target, base)
+    assert arm.branch == "nearest" and arm.reference.shape == (target.n, 3)
+    r = simulate(robot, base, target, arm, SimSettings(base_mode=mode), base_control=base_control)
+    assert r.completed, r.events
+    assert r.metrics.rmse_m <= 3e-3
+    assert np.all(np.abs(r.tau_arm) <= robot.arm_effort_limit + 1e-12)
+    assert r.max_base_deviation_m < 0.05

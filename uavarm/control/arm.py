@@ -159,7 +159,8 @@ class ComputedTorqueArm:
     Parameters
     ----------
     robot
-        A 2-joint aerial manipulator (analytic IK).
+        The aerial manipulator: 2 joints on an elbow branch (analytic IK), any other number
+        on the IK nearest the planned path (:meth:`_plan_branch`).
     target
         The EE target; its sample period is the control period ``T``.
     base
@@ -186,14 +187,20 @@ class ComputedTorqueArm:
     def _plan_branch(robot: AerialManipulator, target: Target,
                      plan: PlanTable) -> tuple[str, NDArray[np.float64]]:
         """The elbow branch that reaches the most target samples from the planned base, and its
-        joint path (N, 2); samples it cannot reach take the nearest sample's solution."""
+        joint path (N, n_arm); samples it cannot reach take the nearest sample's solution. An
+        arm of other than two joints has no branches: its path is the IK nearest the previous
+        sample's solution (branch ``"nearest"``), so it moves continuously."""
         best = None
-        for branch in ("negative", "positive"):
+        for branch in ("negative", "positive") if robot.n_arm == 2 else ("nearest",):
             path = np.full((target.n, robot.n_arm), np.nan)
+            ref = None
             for k in range(target.n):
+                pose = plan.pose[min(k, plan.n - 1)]
                 try:
-                    path[k] = robot.ik(target.p[k], base=plan.pose[min(k, plan.n - 1)],
-                                       branch=branch)
+                    if branch == "nearest":
+                        path[k] = ref = robot.ik(target.p[k], base=pose, q_ref=ref)
+                    else:
+                        path[k] = robot.ik(target.p[k], base=pose, branch=branch)
                 except UnreachableError:
                     pass
             ok = np.flatnonzero(np.isfinite(path[:, 0]))
@@ -213,6 +220,8 @@ class ComputedTorqueArm:
 
     def _ik(self, k: int, pose: NDArray, q_ref: NDArray) -> NDArray:
         try:
+            if self.branch == "nearest":  # near the planned path: no drift along self-motion
+                return self._ramp.robot.ik(self.target.p[k], base=pose, q_ref=self.reference[k])
             return self._ramp.robot.ik(self.target.p[k], base=pose, branch=self.branch)
         except UnreachableError:
             return self.reference[k]
