@@ -107,6 +107,10 @@ def test_masking_of_a_3_joint_arm():
     strong = np.all(np.abs(mdp.torque(k, s, a)) <= robot.arm_effort_limit, axis=-1)
     slow = np.all(np.abs(mdp.omega[k, a]) <= robot.arm_velocity_limit, axis=-1)
     np.testing.assert_array_equal(mdp.mask, on_grid & strong & slow)
+    # at 7 bins and 0.15 s the elbow's and the wrist's one-bin step is 5.8 rad/s: only the
+    # shoulder can move
+    assert mdp.immobile_joints() == ("elbow", "wrist")
+    assert not mdp.mask[:, :, np.any(mdp.steps[:, 1:] != 0, axis=1)].any()
     # each limit alone masks some action
     assert (~strong & on_grid & slow).any() and (strong & ~on_grid & slow).any()
     assert (strong & on_grid & ~slow).any()

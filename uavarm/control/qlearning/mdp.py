@@ -411,6 +411,15 @@ class ArmMdp:
                                       if ok.size else None)
         return out
 
+    def immobile_joints(self) -> tuple[str, ...]:
+        """Joints that no action can move: their one-step motion (``action_step`` bins in one
+        control period) passes their velocity limit at every step. Too few bins for the
+        control period; the arm then tracks with the other joints only."""
+        width = self.joint_grid[:, 1] - self.joint_grid[:, 0]  # [rad] one bin
+        slowest = self.spec.action_step * width[None, :] / self.dt[:, None]  # (K, n) [rad/s]
+        stuck = np.all(slowest > self.velocity_limit * (1 + 1e-12), axis=0)
+        return tuple(name for name, x in zip(self.joint_names, stuck, strict=True) if x)
+
     def dead_ends(self) -> NDArray[np.bool_]:
         """(K, S) True where no action is allowed."""
         return ~self.mask.any(axis=2)

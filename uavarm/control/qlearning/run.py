@@ -89,6 +89,7 @@ class TrainingReport:
                     "memory_budget_gib": m.spec.memory_budget_gib,
                     "allowed_fraction": float(m.mask.mean()),
                     "dead_ends": int(m.dead_ends().sum()),
+                    "immobile_joints": list(m.immobile_joints()),
                     "start_angles_rad": m.angles[m.start].tolist(),
                     "ik_branches": m.branch_summary(),
                     "build_seconds": self.build_seconds, "dp_seconds": self.dp_seconds},
