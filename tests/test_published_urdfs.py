@@ -88,6 +88,9 @@ def test_published_arm_dynamics_match_an_independent_computation(path, lock):
         # the projection onto ±y moves the model by about 1e-5 rad: tolerances to match
         np.testing.assert_allclose(r.mass_matrix(q)[N_BASE:, N_BASE:], M, rtol=0, atol=1e-6)
         np.testing.assert_allclose(r.gravity_forces(q)[N_BASE:], g, rtol=0, atol=1e-5)
+        # the planar geometry read at load (vectorised kinematics, hover moment) is Pinocchio's
+        np.testing.assert_allclose(r.ee_in_body_batch(q_arm), r.ee_in_body(q_arm), atol=1e-12)
+        assert r.hover_pitch_moment(q_arm) == pytest.approx(r.gravity_forces(q)[2], abs=1e-12)
 
 
 def test_hextilt_without_lock_names_the_wrist_and_how_to_lock_it():
