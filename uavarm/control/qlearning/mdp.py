@@ -754,7 +754,7 @@ class DpSolution:
     ----------
     value : ndarray (N, S)
         Optimal discounted return-to-go ``V_k(s)``; ``V_N-1 = 0`` and 0 at dead ends.
-    policy : ndarray (K, S) int8
+    policy : ndarray (K, S) int8 (int16 beyond 127 actions: five joints)
         An optimal action (the lowest index among ties), -1 at dead ends.
     discount : float
     start_return : float
@@ -762,7 +762,7 @@ class DpSolution:
     """
 
     value: NDArray[np.float64]
-    policy: NDArray[np.int16]
+    policy: NDArray[np.signedinteger]
     discount: float
     start_return: float
 
