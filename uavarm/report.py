@@ -178,9 +178,11 @@ def _stage_train(w: _Writer, ctx: dict, opts: ReportOptions) -> None:
              f"joint angles and the joint torques the learner chose.",
              f"uavarm train {w.spec}")
     g = rep.greedy
-    w.csv("tracking", ["t_s", "q1_rad", "q2_rad", "tau1_Nm", "tau2_Nm", "ee_x_m", "ee_z_m",
+    n = robot.n_arm
+    w.csv("tracking", ["t_s", *(f"q{k + 1}_rad" for k in range(n)),
+                       *(f"tau{k + 1}_Nm" for k in range(n)), "ee_x_m", "ee_z_m",
                        "target_x_m", "target_z_m"],
-          np.column_stack([g.t, g.q, np.vstack([g.tau, np.full((1, 2), np.nan)]), g.ee,
+          np.column_stack([g.t, g.q, np.vstack([g.tau, np.full((1, n), np.nan)]), g.ee,
                            g.target]))
     curves = {"ours": rep.train.state.episode_reward,
               "paper's settings": rep_paper.train.state.episode_reward}
