@@ -57,8 +57,6 @@ def test_instability_study_cells_and_goals():
 def test_a_bad_heavy_scale_exits_2_before_any_work(value, capsys):
     from uavarm.cli import main
 
-    with pytest.raises(SystemExit) as exc:
-        main(["instability", "--heavy-scale", value, "--quiet"])
-    assert exc.value.code == 2
+    assert main(["instability", "--heavy-scale", value, "--quiet"]) == 2
     err = capsys.readouterr().err.strip().splitlines()[-1]
     assert "--heavy-scale" in err and "planning" not in err

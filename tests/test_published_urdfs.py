@@ -121,9 +121,9 @@ def test_bad_locks_are_one_line_errors(lock, match):
 
 
 def test_cli_bad_lock_exits_2(capsys):
-    with pytest.raises(SystemExit) as exc:  # argparse: usage and one error line
-        main(["info", str(HEXTILT), "--lock", "flying_arm_5__j_link_3_link_4"])
-    assert exc.value.code == 2 and "expected NAME=ANGLE" in capsys.readouterr().err
+    assert main(["info", str(HEXTILT), "--lock", "flying_arm_5__j_link_3_link_4"]) == 2
+    err = capsys.readouterr().err  # argparse's error, on one line
+    assert err.count("\n") == 1 and "expected NAME=ANGLE" in err
     assert main(["info", str(HEXTILT), "--lock", "nope=0"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "lock names joint 'nope'" in err

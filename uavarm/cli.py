@@ -8,16 +8,36 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+from planners.errors import (
+    InvalidParameterError,
+    PlanningError,
+    TrajectoryFileError,
+    TrajectoryLimitError,
+)
+from uavarm import limits
 from uavarm.control import ARM_CONTROLLERS
 from uavarm.errors import UavarmError
 
 EXIT_USAGE = 2
+
+#: What the CLI reports as one line and exit code 2: uavarm's errors and those of ``planners``
+#: (which knows nothing of uavarm), so that no error of the project reaches a user as a traceback.
+USER_ERRORS = (UavarmError, InvalidParameterError, TrajectoryLimitError, TrajectoryFileError,
+               PlanningError)
+
+
+class _Parser(argparse.ArgumentParser):
+    """An argument parser whose errors are one line on stderr (exit code 2), like the others."""
+
+    def error(self, message: str):  # type: ignore[override]
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
 def _print_summary(s: dict[str, Any]) -> None:
@@ -157,6 +177,8 @@ def cmd_urdf(args: argparse.Namespace) -> int:
 def cmd_report(args: argparse.Namespace) -> int:
     from uavarm.report import ReportOptions, write_report
 
+    if args.full and args.quick:
+        raise UavarmError("--full and --quick contradict each other: pass one")
     scenario = _scenario(args)
     out = Path(args.out) if args.out else Path("docs") / "reports" / scenario.name
     result = write_report(scenario, out, ReportOptions(full=args.full, quick=args.quick),
@@ -359,6 +381,11 @@ def _track_inputs(args: argparse.Namespace):
     dist = scenario.disturbance
     changes = {}
     if args.arm_mass_scale is not None:
+        from uavarm.scenario import SCHEMA
+
+        top = SCHEMA["disturbance"]["arm_mass_scale"].maximum
+        if args.arm_mass_scale > top:
+            raise UavarmError(f"--arm-mass-scale {args.arm_mass_scale:g} must be <= {top:g}")
         changes["arm_mass_scale"] = args.arm_mass_scale
     if args.estimate is not None:
         changes["use_estimate"] = args.estimate
@@ -369,11 +396,18 @@ def _track_inputs(args: argparse.Namespace):
                                      ("base_control", args.base_control)) if v is not None}
     if sim_changes:
         scenario = replace(scenario, simulation=replace(sim, **sim_changes))
+    log = args.base_trajectory is not None and Path(args.base_trajectory).suffix.lower() == ".ulg"
+    for flag, value in (("--log-start", args.log_start), ("--log-heading", args.log_heading)):
+        if value is not None and not log:
+            raise UavarmError(f"{flag} applies to a PX4 log (--base-trajectory FILE.ulg) only")
+    if args.log_start is not None and args.log_start < 0:
+        raise UavarmError(f"--log-start must be >= 0 s, got {args.log_start}")
     robot = scenario.load_robot()
     if args.base_trajectory:
         target = scenario.build_target()
         base = load_base_trajectory(args.base_trajectory, scenario, robot, target,
-                                    log_start=args.log_start, heading_deg=args.log_heading)
+                                    log_start=args.log_start or 0.0,
+                                    heading_deg=args.log_heading)
         source = str(args.base_trajectory)
     else:
         from uavarm.planning import plan_scenario
@@ -389,8 +423,6 @@ def cmd_track(args: argparse.Namespace) -> int:
     from uavarm.disturbance import Disturbance
     from uavarm.experiments import track_scenario
 
-    if args.log_start < 0:
-        raise UavarmError(f"--log-start must be >= 0 s, got {args.log_start}")
     scenario, robot, base, source = _track_inputs(args)
     _say(args, f"closed loop of {scenario.name} with the {args.controller} arm controller ...")
     res = track_scenario(scenario, base, controller=args.controller, base_source=source,
@@ -447,14 +479,15 @@ def _track_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--base-trajectory", metavar="FILE",
                    help="base trajectory: CSV (t,x,z,pitch[,...]) or PX4 log (.ulg) instead of "
                         "planning one")
-    p.add_argument("--log-start", type=float, default=0.0, metavar="S",
+    p.add_argument("--log-start", type=_finite_float, default=None, metavar="S",
                    help="PX4 log: window start [s] after the first position sample (the window "
                         "lasts the target's duration; its first pose goes to the scenario's "
                         "base start)")
-    p.add_argument("--log-heading", type=float, default=None, metavar="DEG",
+    p.add_argument("--log-heading", type=_finite_float, default=None, metavar="DEG",
                    help="PX4 log: direction of +x [deg clockwise from north] (default: the "
                         "flight's principal horizontal axis)")
-    p.add_argument("--arm-mass-scale", type=float, help="override [disturbance] arm_mass_scale")
+    p.add_argument("--arm-mass-scale", type=_positive_float,
+                   help="override [disturbance] arm_mass_scale")
     est = p.add_mutually_exclusive_group()
     est.add_argument("--estimate", dest="estimate", action="store_true", default=None,
                      help="controllers read the pose filter's estimate")
@@ -463,8 +496,8 @@ def _track_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--base-mode", choices=("free", "prescribed"), help="override [simulation]")
     p.add_argument("--base-control", choices=("reactive", "compensated"),
                    help="override [simulation]")
-    p.add_argument("--seed", type=int, help="seed (default: the scenario's)")
-    p.add_argument("--episodes", type=int, metavar="N", help="Q-learning episodes for rl")
+    p.add_argument("--seed", type=_seed, help="seed (default: the scenario's)")
+    p.add_argument("--episodes", type=_episodes, metavar="N", help="Q-learning episodes for rl")
     p.add_argument("--json", action="store_true", help="print the figures as JSON")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
     _robot_arguments(p)
@@ -506,6 +539,37 @@ def cmd_compare(args: argparse.Namespace) -> int:
     return 0
 
 
+def _finite_float(text: str) -> float:
+    """argparse type: a finite number."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"must be a finite number, got {text}")
+    return v
+
+
+def _bounded_int(low: int, high: int, what: str = ""):
+    """argparse type: an integer in [low, high]."""
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+        if not low <= v <= high:
+            raise argparse.ArgumentTypeError(f"must be an integer in [{low}, {high}]{what}, "
+                                             f"got {text}")
+        return v
+    return parse
+
+
+_seed = _bounded_int(0, limits.MAX_SEED)
+_episodes = _bounded_int(1, 100_000_000)
+_seeds = _bounded_int(1, 1000)
+_workers = _bounded_int(1, 256)
+
+
 def _positive_float(text: str) -> float:
     """argparse type: a finite number > 0."""
     try:
@@ -519,7 +583,7 @@ def _positive_float(text: str) -> float:
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``uavarm`` (also used to document the CLI)."""
-    p = argparse.ArgumentParser(
+    p = _Parser(
         prog="uavarm",
         description="Plan and control an aerial manipulator (a planar quadrotor with an arm) "
                     "from URDF to report. SI units throughout.")
@@ -558,13 +622,13 @@ def build_parser() -> argparse.ArgumentParser:
                     "firmware exports (QGroundControl .plan, QGC WPL 110), a figure and JSON.")
     pl.add_argument("scenario", nargs="?", default=None,
                     help="scenario file or embedded name (default: default)")
-    pl.add_argument("--seed", type=int, help="planner seed (default: the scenario's)")
+    pl.add_argument("--seed", type=_seed, help="planner seed (default: the scenario's)")
     pl.add_argument("--planner", help="OMPL planner: RRTstar, RRTConnect, RRT, BITstar, AORRTC")
     pl.add_argument("--out", help="output folder (default: runs/<scenario>/plan)")
     pl.add_argument("--home", nargs=3, type=float, default=None, metavar=("LAT", "LON", "ALT"),
                     help="home of the exported mission: latitude [deg], longitude [deg], "
                          "altitude AMSL [m] (default: PX4 SITL's home)")
-    pl.add_argument("--heading", type=float, default=0.0, metavar="DEG",
+    pl.add_argument("--heading", type=_finite_float, default=0.0, metavar="DEG",
                     help="compass heading of the local +x axis [deg from north] (default 0)")
     pl.add_argument("--json", action="store_true", help="print the figures as JSON")
     pl.add_argument("--quiet", action="store_true", help="no progress on stderr")
@@ -580,10 +644,11 @@ def build_parser() -> argparse.ArgumentParser:
                     "figures.json.")
     tr.add_argument("scenario", nargs="?", default=None,
                     help="scenario file or embedded name (default: default)")
-    tr.add_argument("--episodes", type=int, metavar="N", help="episodes (default: scenario's)")
+    tr.add_argument("--episodes", type=_episodes, metavar="N",
+                    help="episodes (default: scenario's)")
     tr.add_argument("--learning-rate", type=float, metavar="A", help="in (0, 1]")
     tr.add_argument("--discount", type=float, metavar="G", help="in [0, 1]")
-    tr.add_argument("--seed", type=int, metavar="S", help="exploration seed (default: the "
+    tr.add_argument("--seed", type=_seed, metavar="S", help="exploration seed (default: the "
                     "scenario's)")
     tr.add_argument("--bins", type=int, metavar="B", help="angle bins per joint (>= 2)")
     tr.add_argument("--initial-q", choices=("zero", "lookahead"), help="Q before learning")
@@ -612,9 +677,10 @@ def build_parser() -> argparse.ArgumentParser:
                     "optimum and the paper's values.")
     sw.add_argument("scenario", nargs="?", default=None,
                     help="scenario file or embedded name (default: default)")
-    sw.add_argument("--seeds", type=int, default=5, metavar="K", help="seeds per cell (5)")
-    sw.add_argument("--workers", type=int, default=2, metavar="N", help="processes (2)")
-    sw.add_argument("--episodes", type=int, metavar="N", help="episodes (default: scenario's)")
+    sw.add_argument("--seeds", type=_seeds, default=5, metavar="K", help="seeds per cell (5)")
+    sw.add_argument("--workers", type=_workers, default=2, metavar="N", help="processes (2)")
+    sw.add_argument("--episodes", type=_episodes, metavar="N",
+                    help="episodes (default: scenario's)")
     sw.add_argument("--ours", action="store_true",
                     help="vary our learner (the scenario's settings) instead of the paper's")
     sw.add_argument("--initial-q", choices=("zero", "lookahead"), help="Q before learning")
@@ -667,8 +733,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="scenario file or embedded name (default: default)")
     cp.add_argument("--urdf", nargs="+", default=None, metavar="FILE",
                     help="URDF files or shipped variant names (default: all in urdf/)")
-    cp.add_argument("--seeds", type=int, default=1, metavar="K", help="seeds per variant (1)")
-    cp.add_argument("--workers", type=int, default=2, metavar="N",
+    cp.add_argument("--seeds", type=_seeds, default=1, metavar="K", help="seeds per variant (1)")
+    cp.add_argument("--workers", type=_workers, default=2, metavar="N",
                     help="parallel processes (2)")
     cp.add_argument("--quick", action="store_true",
                     help="1500 episodes and 3 s runs: the table's form, not its figures")
@@ -727,14 +793,23 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _one_line(exc: BaseException) -> str:
+    """The message of ``exc`` on one line (a message that spans lines is joined with "; ")."""
+    text = "; ".join(part.strip() for part in str(exc).splitlines() if part.strip())
+    return text or type(exc).__name__
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``uavarm`` console script; returns the exit code."""
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # --help (0) or a bad option (2, one line printed)
+        return exc.code if isinstance(exc.code, int) else EXIT_USAGE
     try:
         return args.func(args)
-    except UavarmError as exc:
-        print(f"uavarm: error: {exc}", file=sys.stderr)
+    except USER_ERRORS as exc:
+        print(f"uavarm: error: {_one_line(exc)}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
         print("uavarm: interrupted", file=sys.stderr)

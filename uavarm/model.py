@@ -35,6 +35,7 @@ import pinocchio as pin
 from numpy.typing import ArrayLike, NDArray
 
 from uavarm.errors import ModelError, UnreachableError
+from uavarm.limits import PITCH_LIMIT_BELOW
 from uavarm.urdf_tree import UrdfTree, parse_urdf
 
 GRAVITY = 9.81  # [m/s^2] magnitude, along -z
@@ -61,6 +62,9 @@ class ThrustParameters:
             v = getattr(self, key)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
                 raise ModelError(f"thrust parameters: {key} must be positive and finite, got {v!r}")
+        if self.pitch_limit >= PITCH_LIMIT_BELOW:
+            raise ModelError(f"thrust parameters: pitch_limit must be below pi/2 rad, got "
+                             f"{self.pitch_limit!r}")
 
     @property
     def max_total_thrust(self) -> float:

@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import os
 
+from uavarm.limits import LIMITS
 from uavarm.scenario import SCHEMA
 
 _SECTION_TEXT = {
@@ -37,6 +38,8 @@ def _allowed(key) -> str:
     if key.choices:
         return ", ".join(f"`{c}`" for c in key.choices)
     parts = []
+    if key.maximum is not None and key.kind in ("point", "points", "segments"):
+        return f"each component within ±{key.maximum:g}"
     if key.minimum is not None:
         parts.append(f">= {key.minimum:g}")
     if key.above is not None:
@@ -66,6 +69,15 @@ def scenario_markdown() -> str:
             out.append(f"| `{name}` | {key.kind} | {_default(key.default)} | {key.unit} "
                        f"| {_allowed(key)} | {text} |")
         out.append("")
+    out += ["## Limits", "",
+            "Sizes that uavarm checks before it allocates or loops for them (uavarm/limits.py), "
+            "about 100 times what the default task needs. A scenario, URDF or target over one "
+            "is refused with one line that names the key, its value and the limit.", "",
+            "| limit | value | unit | bounds |", "|---|---|---|---|"]
+    for name, lim in LIMITS.items():
+        text = lim.help.replace("|", "\\|")
+        out.append(f"| {name} | {lim.value:.10g} | {lim.unit} | {text} |")
+    out.append("")
     return "\n".join(out)
 
 

@@ -8,6 +8,7 @@ reference of every key is :data:`SCHEMA` (docs/scenario.md is written from it).
 
 from __future__ import annotations
 
+import itertools
 import math
 import os
 import tomllib
@@ -15,6 +16,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from uavarm import limits as L
 from uavarm.errors import ScenarioError, UavarmError
 
 SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
@@ -34,7 +36,7 @@ class Key:
     choices: tuple[str, ...] = ()
     minimum: float | None = None  # inclusive
     above: float | None = None  # exclusive
-    maximum: float | None = None  # inclusive
+    maximum: float | None = None  # inclusive; of a point, segments or points: each |component|
 
 
 SCHEMA: dict[str, dict[str, Key]] = {
@@ -43,44 +45,54 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "description": Key("str", "", "one line shown by `uavarm scenarios`"),
         "robot": Key("str", "quadrotor_2link",
                      "a shipped URDF variant by name, or a path relative to this file"),
-        "seed": Key("int", 0, "seed of every random choice (OMPL included)", minimum=0),
+        "seed": Key("int", 0, "seed of every random choice (OMPL included)", minimum=0,
+                    maximum=L.MAX_SEED),
         "lock": Key("lock", None, "arm joints held fixed, { joint_name = angle, ... } "
                     "(Pinocchio's reduced model): a 5-joint arm with its wrist locked is a "
                     "planar 3-joint arm", "rad"),
     },
     "uav": {
         "rotor_arm": Key("float", None, "body centre to each rotor pair (default: the URDF's "
-                         "`<uav>` element, else 0.2)", "m", above=0.0),
+                         "`<uav>` element, else 0.2)", "m", above=0.0, maximum=L.MAX_COORDINATE),
         "max_thrust_per_side": Key("float", None, "thrust limit of each rotor pair (default: "
-                                   "the URDF's, else 15)", "N", above=0.0),
+                                   "the URDF's, else 15)", "N", above=0.0, maximum=1e9),
         "pitch_limit": Key("float", None, "allowed |pitch| (default: the URDF's, else 0.6)",
                            "rad", above=0.0, maximum=1.5),
     },
     "target": {
         "kind": Key("str", "polyline", "shape of the EE target",
                     choices=("line", "arc", "polyline", "csv")),
-        "points": Key("points", None, "line: [start, end]; polyline: the vertices", "m"),
-        "duration": Key("float", 10.0, "time to traverse the target", "s", above=0.0),
+        "points": Key("points", None, "line: [start, end]; polyline: the vertices", "m",
+                      maximum=L.MAX_COORDINATE),
+        "duration": Key("float", 10.0, "time to traverse the target", "s", above=0.0,
+                        maximum=L.MAX_DURATION),
         "dt": Key("float", 0.05, "control period of the arm, the target's sample period", "s",
                   above=0.0),
-        "center": Key("point", None, "arc: centre (x, z)", "m"),
-        "radius": Key("float", None, "arc: radius", "m", above=0.0),
-        "start_deg": Key("float", None, "arc: start angle from +x toward +z", "deg"),
-        "end_deg": Key("float", None, "arc: end angle (below start_deg: clockwise)", "deg"),
+        "center": Key("point", None, "arc: centre (x, z)", "m", maximum=L.MAX_COORDINATE),
+        "radius": Key("float", None, "arc: radius", "m", above=0.0, maximum=L.MAX_COORDINATE),
+        "start_deg": Key("float", None, "arc: start angle from +x toward +z", "deg",
+                         minimum=-3600.0, maximum=3600.0),
+        "end_deg": Key("float", None, "arc: end angle (below start_deg: clockwise)", "deg",
+                       minimum=-3600.0, maximum=3600.0),
         "file": Key("str", None, "csv: file with columns t, x, z, relative to this file"),
     },
     "obstacles": {
         "shape": Key("str", "circle", "obstacle shape", choices=("circle", "box")),
-        "center": Key("point", None, "centre (x, z) at t = 0", "m"),
-        "radius": Key("float", None, "circle: radius", "m", above=0.0),
-        "size": Key("point", None, "box: [width along x, height along z]", "m"),
-        "velocity": Key("point", [0.0, 0.0], "constant velocity (vx, vz) until a segment", "m/s"),
-        "segments": Key("segments", [], "course changes: [[t_start, vx, vz], ...]", "s, m/s"),
+        "center": Key("point", None, "centre (x, z) at t = 0", "m", maximum=L.MAX_COORDINATE),
+        "radius": Key("float", None, "circle: radius", "m", above=0.0,
+                      maximum=L.MAX_COORDINATE),
+        "size": Key("point", None, "box: [width along x, height along z]", "m",
+                    maximum=L.MAX_COORDINATE),
+        "velocity": Key("point", [0.0, 0.0], "constant velocity (vx, vz) until a segment", "m/s",
+                        maximum=L.MAX_OBSTACLE_SPEED),
+        "segments": Key("segments", [], "course changes: [[t_start, vx, vz], ...] (t_start "
+                        "within the duration limit)", "s, m/s", maximum=L.MAX_OBSTACLE_SPEED),
     },
     "region": {
-        "z_min": Key("float", 0.5, "lowest base height (ground clearance)", "m"),
+        "z_min": Key("float", 0.5, "lowest base height (ground clearance)", "m",
+                     minimum=-L.MAX_COORDINATE, maximum=L.MAX_COORDINATE),
         "erosion": Key("float", 0.1, "the base keeps this far inside the arm's reach", "m",
-                       minimum=0.0),
+                       minimum=0.0, maximum=L.MAX_COORDINATE),
         "moment_fraction": Key("float", 0.6, "share of the rotors' pitch-moment budget at hover "
                                "that the arm's weight may take (the rest is for the dynamics); "
                                "0: no limit", minimum=0.0, maximum=1.0),
@@ -88,20 +100,21 @@ SCHEMA: dict[str, dict[str, Key]] = {
                      "both): one branch spares the arm a pass through a straight elbow",
                      choices=("positive", "negative", "any")),
         "start": Key("point", None, "base (x, z) at t0; default: deepest point of the region",
-                     "m"),
+                     "m", maximum=L.MAX_COORDINATE),
     },
     "planner": {
         "algorithm": Key("str", "RRTstar", "an OMPL geometric planner",
                          choices=("RRTstar", "RRTConnect", "RRT", "BITstar", "AORRTC")),
         "iterations": Key("int", 1000, "planner iterations (a fixed count keeps plans "
-                          "repeatable)", minimum=1),
+                          "repeatable)", minimum=1, maximum=L.MAX_PLANNER_ITERATIONS),
         "max_iterations": Key("int", 4000, "without an exact solution after `iterations`, the "
                               "planner goes on, a budget at a time, up to this many",
-                              minimum=1),
+                              minimum=1, maximum=L.MAX_PLANNER_ITERATIONS),
         "attempts": Key("int", 3, "fresh search trees tried in turn while none gives a plan "
                         "that passes the dense re-check and smooths into a flyable trajectory "
-                        "(each up to max_iterations)", minimum=1),
-        "time_limit": Key("float", 30.0, "safety limit on the planning time", "s", above=0.0),
+                        "(each up to max_iterations)", minimum=1, maximum=100),
+        "time_limit": Key("float", 30.0, "safety limit on the planning time", "s", above=0.0,
+                          maximum=L.MAX_PLANNER_TIME),
         "ttc_min": Key("float", 1.5, "a motion with a smaller time to collision is invalid", "s",
                        minimum=0.0),
         "ttc_weight": Key("float", 1.0, "weight of the TTC risk integral in the cost", "m",
@@ -109,8 +122,9 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "ttc_ref": Key("float", 5.0, "times to collision above this carry no risk", "s",
                        above=0.0),
         "uav_radius": Key("float", 0.45, "radius of the UAV disc (body and rotors)", "m",
-                          above=0.0),
-        "vmax": Key("float", 1.0, "speed limit of the base", "m/s", above=0.0),
+                          above=0.0, maximum=L.MAX_COORDINATE),
+        "vmax": Key("float", 1.0, "speed limit of the base", "m/s", above=0.0,
+                    maximum=L.MAX_SPEED),
     },
     "learning": {
         "episodes": Key("int", 15000, "Q-learning episodes", minimum=1),
@@ -152,16 +166,19 @@ SCHEMA: dict[str, dict[str, Key]] = {
                                  "that would fit", "GiB", above=0.0),
     },
     "mpc": {
-        "horizon": Key("int", 20, "MPC horizon in control periods", minimum=1),
+        "horizon": Key("int", 20, "MPC horizon in control periods", minimum=1,
+                       maximum=L.MAX_MPC_HORIZON),
     },
     "disturbance": {
-        "arm_mass_scale": Key("float", 1.0, "multiplies the arm links' masses", above=0.0),
+        "arm_mass_scale": Key("float", 1.0, "multiplies the arm links' masses", above=0.0,
+                              maximum=1000.0),
         "wind_force": Key("point", [0.0, 0.0], "constant wind force on the body (x, z)", "N"),
         "gust_amplitude": Key("float", 0.0, "peak force of one gust (a 1 - cos pulse)", "N",
                               minimum=0.0),
-        "gust_duration": Key("float", 1.0, "length of one gust", "s", above=0.0),
+        "gust_duration": Key("float", 1.0, "length of one gust", "s", above=0.0,
+                             maximum=L.MAX_DURATION),
         "gust_rate": Key("float", 0.0, "mean gusts per second (Poisson; 0: none)", "1/s",
-                         minimum=0.0),
+                         minimum=0.0, maximum=L.MAX_RATE),
         "position_noise": Key("float", 0.01, "standard deviation of a position measurement",
                               "m", minimum=0.0),
         "attitude_noise": Key("float", 0.005, "standard deviation of a pitch measurement",
@@ -170,23 +187,23 @@ SCHEMA: dict[str, dict[str, Key]] = {
                           "measurement, taken with each pitch measurement", "rad/s",
                           minimum=0.0),
         "position_rate": Key("float", 50.0, "position measurements per second; must divide "
-                             "attitude_rate", "Hz", above=0.0),
+                             "attitude_rate", "Hz", above=0.0, maximum=L.MAX_RATE),
         "attitude_rate": Key("float", 100.0, "pitch measurements per second, the pose "
                              "filter's rate; must divide [simulation] base_rate", "Hz",
-                             above=0.0),
+                             above=0.0, maximum=L.MAX_RATE),
         "initial_offset": Key("point", [0.0, 0.0], "true start position minus the planned one",
-                              "m"),
+                              "m", maximum=L.MAX_COORDINATE),
         "initial_pitch_offset": Key("float", 0.0, "true start pitch minus the planned one",
-                                    "rad"),
+                                    "rad", minimum=-10.0, maximum=10.0),
         "use_estimate": Key("bool", False, "controllers read the pose filter's estimate "
                             "instead of the true base state"),
         "estimator": Key("str", "ekf", "pose filter (filterpy)", choices=("ekf", "ukf")),
     },
     "simulation": {
         "physics_rate": Key("float", 1000.0, "integration rate of the full-body dynamics", "Hz",
-                            above=0.0),
+                            above=0.0, maximum=L.MAX_RATE),
         "base_rate": Key("float", 200.0, "base controller and thrust allocation rate; must "
-                         "divide physics_rate", "Hz", above=0.0),
+                         "divide physics_rate", "Hz", above=0.0, maximum=L.MAX_RATE),
         "base_mode": Key("str", "free", "free: thrusts move the base; prescribed: the base "
                          "follows its trajectory exactly", choices=("free", "prescribed")),
         "base_control": Key("str", "compensated", "reactive: feedback only; compensated: plus "
@@ -195,9 +212,9 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "integrator": Key("str", "semi_implicit_euler", "integration scheme",
                           choices=("semi_implicit_euler", "rk4")),
         "position_hz": Key("float", 1.0, "natural frequency of the base position loop", "Hz",
-                           above=0.0),
+                           above=0.0, maximum=L.MAX_LOOP_FREQUENCY),
         "attitude_hz": Key("float", 5.0, "natural frequency of the base attitude loop", "Hz",
-                           above=0.0),
+                           above=0.0, maximum=L.MAX_LOOP_FREQUENCY),
         "arm_pole": Key("float", 0.6, "closed-loop pole of the arm's joint tracking per control "
                         "period, in [0, 1) (0: dead-beat)", minimum=0.0, maximum=0.99),
         "arm_torque_rate": Key("float", 20.0, "largest change per second of the torque the "
@@ -205,7 +222,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
                                "limit)", "N m/s", minimum=0.0),
         "rl_smoothing": Key("int", 4, "half-width of the window smoothing the Q-policy's EE "
                             "path before the arm tracks it (0: the grid points themselves)",
-                            "control periods", minimum=0),
+                            "control periods", minimum=0, maximum=1000),
     },
 }
 _ARRAY_SECTIONS = ("obstacles",)
@@ -388,9 +405,12 @@ class Scenario:
                 return targets.line(t.points[0], t.points[1], t.duration, t.dt)
             if t.kind == "arc":
                 return targets.arc(t.center, t.radius, t.start_deg, t.end_deg, t.duration, t.dt)
-            return targets.from_csv(t.file, t.dt)
+            built = targets.from_csv(t.file, t.dt)
         except UavarmError as exc:
             raise ScenarioError(f"{self.source}: [target] {exc}") from None
+        _check_task_size(self.source, f"[target] file {t.file}", built.duration, built.n,
+                         built.length, self)
+        return built
 
     def build_obstacles(self) -> tuple:
         """The obstacles as ``planners.obstacles`` objects."""
@@ -442,10 +462,17 @@ def _check(src: str, section: str, key: str, spec: Key, value: Any) -> Any:
             raise ScenarioError(f"{where} must be finite, got {v!r}")
         return float(v)
 
+    def bounded(v: float, shown: Any) -> float:
+        if spec.maximum is not None and abs(v) > spec.maximum:
+            raise ScenarioError(f"{where} = {shown!r}: each component must be within "
+                                f"+-{spec.maximum:g}{' ' + spec.unit if spec.unit else ''}")
+        return v
+
     def point(v: Any) -> tuple[float, float]:
         if not isinstance(v, list) or len(v) != 2:
             raise ScenarioError(f"{where} must be a pair [x, z] of numbers, got {v!r}")
-        return (number(v[0], "a pair [x, z] of numbers"), number(v[1], "a pair [x, z] of numbers"))
+        return tuple(bounded(number(c, "a pair [x, z] of numbers"), v)  # type: ignore[return-value]
+                     for c in v)
 
     if kind == "lock":
         if not isinstance(value, dict):
@@ -477,16 +504,25 @@ def _check(src: str, section: str, key: str, spec: Key, value: Any) -> Any:
     elif kind == "points":
         if not isinstance(value, list):
             raise ScenarioError(f"{where} must be a list of [x, z] pairs, got {value!r}")
+        if len(value) > L.MAX_TARGET_SAMPLES:
+            raise ScenarioError(f"{where} holds {len(value)} points; at most "
+                                f"{L.MAX_TARGET_SAMPLES} (the target samples limit)")
         return tuple(point(p) for p in value)
     elif kind == "segments":
         if not isinstance(value, list):
             raise ScenarioError(f"{where} must be a list of [t_start, vx, vz], got {value!r}")
+        if len(value) > L.MAX_TARGET_SAMPLES:
+            raise ScenarioError(f"{where} holds {len(value)} segments; at most "
+                                f"{L.MAX_TARGET_SAMPLES}")
         segs = []
         for s in value:
             if not isinstance(s, list) or len(s) != 3:
                 raise ScenarioError(f"{where} entries must be [t_start, vx, vz], got {s!r}")
             t0, vx, vz = (number(v, "a list of [t_start, vx, vz] numbers") for v in s)
-            segs.append((t0, (vx, vz)))
+            if abs(t0) > L.MAX_DURATION:
+                raise ScenarioError(f"{where} entry {s!r}: t_start must be within "
+                                    f"+-{L.MAX_DURATION:g} s")
+            segs.append((t0, (bounded(vx, s), bounded(vz, s))))
         return tuple(segs)
     else:  # pragma: no cover - the schema has no other kinds
         raise AssertionError(kind)
@@ -627,7 +663,70 @@ def parse_scenario(text: str, source: str = "<string>", base_dir: str | os.PathL
         base_dir=base,
     )
     _check_rates(source, vars(scenario.disturbance), scenario.simulation, target.dt)
+    if kind != "csv":  # a csv target's sizes are known when it is read (build_target)
+        _check_task_size(source, "[target]", target.duration, _samples(target),
+                         _path_length(target), scenario)
     return scenario
+
+
+def _samples(t: TargetSpec) -> int:
+    """Samples of an analytic target: duration / dt + 1 (the grid of :mod:`uavarm.targets`)."""
+    return int(round(t.duration / t.dt)) + 1
+
+
+def _path_length(t: TargetSpec) -> float:
+    """[m] length of an analytic target's path."""
+    if t.kind == "arc":
+        return t.radius * math.radians(abs(t.end_deg - t.start_deg))
+    return sum(math.dist(a, b) for a, b in itertools.pairwise(t.points))
+
+
+def _check_task_size(src: str, what: str, duration: float, samples: int, length: float,
+                     sc: Scenario) -> None:
+    """Refuse a task whose target samples, physics steps or planner sub-steps exceed their
+    limits (:mod:`uavarm.limits`), before anything is sized by them.
+
+    Raises
+    ------
+    ScenarioError
+        Naming the key, the size it gives and the limit.
+    """
+    if samples > L.MAX_TARGET_SAMPLES:
+        raise ScenarioError(f"{src}: {what} gives {samples} samples (duration {duration:g} s / "
+                            f"dt); at most {L.MAX_TARGET_SAMPLES}")
+    if duration > L.MAX_DURATION:
+        raise ScenarioError(f"{src}: {what} lasts {duration:g} s; at most {L.MAX_DURATION:g} s")
+    steps = duration * sc.simulation.physics_rate
+    if steps > L.MAX_PHYSICS_STEPS:
+        raise ScenarioError(f"{src}: [simulation] physics_rate = {sc.simulation.physics_rate:g} "
+                            f"Hz over the target's {duration:g} s gives {steps:.4g} physics "
+                            f"steps; at most {L.MAX_PHYSICS_STEPS}")
+    v_obs = max((abs(c) for o in sc.obstacles for c in (*o.velocity,
+                 *(v for _, sv in o.segments for v in sv))), default=0.0)
+    sub = ((v_obs * math.sqrt(2.0) + 2.0 * sc.planner.vmax) * duration + length) \
+        / L.PLANNER_RESOLUTION
+    if sub > L.MAX_PLANNER_SUBSTEPS:
+        raise ScenarioError(f"{src}: obstacle speeds up to {v_obs:g} m/s, [planner] vmax = "
+                            f"{sc.planner.vmax:g} m/s and a {length:.4g} m target over "
+                            f"{duration:g} s give {sub:.4g} planner sub-steps per motion; at "
+                            f"most {L.MAX_PLANNER_SUBSTEPS}")
+
+
+def _check_grid(src: str, bounds: tuple[float, float, float, float], duration: float) -> None:
+    """Refuse a feasible region whose planner grid (:mod:`uavarm.limits`) is too large."""
+    xmin, xmax, zmin, zmax = bounds
+    cells = (math.floor((xmax - xmin) / L.PLANNER_GRID_CELL) + 2) * \
+        (math.floor((zmax - zmin) / L.PLANNER_GRID_CELL) + 2)
+    if cells > L.MAX_PLANNER_GRID_CELLS:
+        raise ScenarioError(f"{src}: the feasible region spans {xmax - xmin:.4g} m x "
+                            f"{zmax - zmin:.4g} m, {cells:.4g} planner grid cells of "
+                            f"{L.PLANNER_GRID_CELL:g} m; at most {L.MAX_PLANNER_GRID_CELLS} "
+                            f"(a smaller [target])")
+    points = cells * (math.ceil(duration / L.PLANNER_GRID_STEP) + 1)
+    if points > L.MAX_PLANNER_GRID_POINTS:
+        raise ScenarioError(f"{src}: the feasible region's {cells:.4g} planner grid cells over "
+                            f"{duration:g} s give {points:.4g} space-time grid points; at most "
+                            f"{L.MAX_PLANNER_GRID_POINTS} (a shorter or smaller [target])")
 
 
 def embedded_scenarios() -> dict[str, Path]:
@@ -681,5 +780,7 @@ def build_region(scenario: Scenario, robot=None, target=None):
     robot = robot if robot is not None else scenario.load_robot()
     target = target if target is not None else scenario.build_target()
     r = scenario.region
-    return FeasibleRegion.from_robot(robot, target, r.z_min, r.erosion, r.elbow,
-                                     r.moment_fraction or None)
+    region = FeasibleRegion.from_robot(robot, target, r.z_min, r.erosion, r.elbow,
+                                       r.moment_fraction or None)
+    _check_grid(scenario.source, region.bounds, target.duration)
+    return region

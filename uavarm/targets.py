@@ -17,6 +17,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from uavarm.errors import TargetError
+from uavarm.limits import MAX_TARGET_SAMPLES
 
 KINDS = ("line", "arc", "polyline", "csv")
 
@@ -105,6 +106,9 @@ def _times(duration: float, dt: float) -> NDArray[np.float64]:
     if not (math.isfinite(dt) and 0.0 < dt <= duration):
         raise TargetError(f"target: dt must be in (0, duration = {duration}] s, got {dt}")
     n = int(round(duration / dt))
+    if n + 1 > MAX_TARGET_SAMPLES:
+        raise TargetError(f"target: duration {duration:g} s / dt {dt:g} s gives {n + 1} samples; "
+                          f"at most {MAX_TARGET_SAMPLES}")
     if abs(n * dt - duration) > 1e-9 * max(1.0, duration):
         raise TargetError(f"target: duration {duration} s is not a whole number of dt = {dt} s")
     return np.arange(n + 1) * dt
@@ -219,6 +223,9 @@ def from_csv(path: str | os.PathLike[str], dt: float | None = None) -> Target:
         n = int(math.floor((t[-1] - t[0]) / dt + 1e-9))
         if n < 1:
             raise TargetError(f"{p}: spans {t[-1] - t[0]} s, less than one dt = {dt} s")
+        if n + 1 > MAX_TARGET_SAMPLES:
+            raise TargetError(f"{p}: spans {t[-1] - t[0]:g} s, {n + 1} samples of dt = {dt:g} "
+                              f"s; at most {MAX_TARGET_SAMPLES}")
         grid = t[0] + np.arange(n + 1) * dt
         pts = np.stack((np.interp(grid, t, pts[:, 0]), np.interp(grid, t, pts[:, 1])), axis=1)
         t = grid

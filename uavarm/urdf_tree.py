@@ -17,9 +17,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from uavarm.errors import ModelError
+from uavarm.limits import MAX_URDF_LINKS, PITCH_LIMIT_BELOW
 
 JOINT_TYPES = ("revolute", "continuous", "prismatic", "fixed", "floating", "planar")
-MAX_LINKS = 1000  # links (and joints) a URDF may have: published aerial manipulators have < 50
+MAX_LINKS = MAX_URDF_LINKS  # links (and joints) a URDF may have: published ones have < 50
 _PSD_TOL = 1e-12  # relative tolerance of the smallest principal moment (rounding of a point mass)
 
 
@@ -317,6 +318,9 @@ def parse_urdf(text: str, source: str = "<string>") -> UrdfTree:
             v = _float_attr(uav_el, key, "<uav>", source)
             if v is not None and v <= 0.0:
                 raise ModelError(f"{source}: <uav> {key}={v} must be > 0")
+            if key == "pitch_limit" and v is not None and v >= PITCH_LIMIT_BELOW:
+                raise ModelError(f"{source}: <uav> pitch_limit={v} rad must be below pi/2 "
+                                 f"(a vehicle pitched level with gravity has no lift)")
             vals[key] = v
         uav = UavElement(**vals)
     else:

@@ -1,0 +1,197 @@
+"""The inputs that once crashed or hung the CLI: each now gives one line on stderr and exit code
+2 (or, for a 3-joint arm, works), before anything is allocated for it."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from uavarm import limits
+from uavarm.cli import main
+
+ROOT = Path(__file__).resolve().parents[1]
+DEFAULT = (ROOT / "uavarm" / "scenarios" / "default.toml").read_text()
+PLAN_CSV = ROOT / "tests" / "data" / "default_plan.csv"
+ULOG = ROOT / "tests" / "data" / "px4" / "pyulog_sample_2016_sitl_mission.ulg"
+URDF_2LINK = (ROOT / "urdf" / "quadrotor_2link.urdf").read_text()
+
+
+def scenario(tmp_path: Path, *changes: tuple[str, str]) -> str:
+    """The default scenario with ``(old, new)`` text replacements, written to a file."""
+    text = DEFAULT
+    for old, new in changes:
+        assert old in text, old
+        text = text.replace(old, new, 1)
+    path = tmp_path / "s.toml"
+    path.write_text(text)
+    return str(path)
+
+
+def refused(capsys, argv, *match: str) -> str:
+    """Run ``uavarm argv``: exit 2, one line on stderr naming ``match``, no traceback."""
+    assert main(list(argv)) == 2
+    err = capsys.readouterr().err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert lines[0].startswith("uavarm") and "error:" in lines[0]
+    for m in match:
+        assert m in lines[0], lines[0]
+    return lines[0]
+
+
+def test_a_target_of_1e9_seconds_is_refused(tmp_path, capsys):
+    sc = scenario(tmp_path, ("duration = 10.0", "duration = 1e9"))
+    refused(capsys, ["plan", sc, "--quiet", "--out", str(tmp_path / "o")], "duration",
+            f"{limits.MAX_DURATION:g}")
+
+
+def test_too_many_target_samples_are_refused(tmp_path, capsys):
+    sc = scenario(tmp_path, ("duration = 10.0", "duration = 1000.0"), ("dt = 0.05", "dt = 0.01"),
+                  ("physics_rate = 1000.0", "physics_rate = 100.0"),
+                  ("base_rate = 200.0", "base_rate = 100.0"),
+                  ("attitude_rate = 100.0", "attitude_rate = 100.0"))
+    refused(capsys, ["plan", sc, "--quiet"], "samples", str(limits.MAX_TARGET_SAMPLES))
+
+
+def test_a_physics_rate_of_1e9_is_refused(tmp_path, capsys):
+    sc = scenario(tmp_path, ("physics_rate = 1000.0", "physics_rate = 1e9"))
+    refused(capsys, ["track", sc, "--quiet", "--base-trajectory", str(PLAN_CSV), "--controller",
+                     "baseline"], "physics_rate")
+
+
+def test_physics_steps_over_the_limit_are_refused(tmp_path, capsys):
+    sc = scenario(tmp_path, ("physics_rate = 1000.0", "physics_rate = 100000.0"),
+                  ("duration = 10.0", "duration = 20.0"))
+    refused(capsys, ["track", sc, "--quiet", "--base-trajectory", str(PLAN_CSV)],
+            "physics steps", str(limits.MAX_PHYSICS_STEPS))
+
+
+def test_an_obstacle_at_1e9_m_per_s_is_refused(tmp_path, capsys):
+    sc = scenario(tmp_path, ("velocity = [-0.4, 0.0]", "velocity = [-1e9, 0.0]"))
+    refused(capsys, ["plan", sc, "--quiet", "--out", str(tmp_path / "o")], "velocity",
+            f"{limits.MAX_OBSTACLE_SPEED:g}")
+
+
+def test_planner_sub_steps_over_the_limit_are_refused(tmp_path, capsys):
+    sc = scenario(tmp_path, ("velocity = [-0.4, 0.0]", "velocity = [-50.0, 0.0]"),
+                  ("duration = 10.0", "duration = 100.0"))
+    refused(capsys, ["plan", sc, "--quiet"], "sub-steps", str(limits.MAX_PLANNER_SUBSTEPS))
+
+
+def test_a_feasible_region_too_wide_for_the_planner_grid_is_refused(tmp_path, capsys):
+    sc = scenario(tmp_path, ("points = [[0.0, 2.4], [1.2, 2.7], [2.4, 2.4]]",
+                             "points = [[0.0, 2.4], [1.2, 2.7], [900.0, 2.4]]"),
+                  ("duration = 10.0", "duration = 900.0"))
+    refused(capsys, ["plan", sc, "--quiet"], "grid")
+
+
+@pytest.mark.parametrize("where", ["flag", "scenario"])
+def test_100000_bins_are_refused(tmp_path, capsys, where):
+    argv = ["train", "--quiet", "--base", str(PLAN_CSV), "--out", str(tmp_path / "o")]
+    if where == "flag":
+        argv += ["--bins", "100000"]
+    else:
+        argv.insert(1, scenario(tmp_path, ("bins = 51", "bins = 100000")))
+    refused(capsys, argv, "100000 bins", "memory budget")
+    assert not (tmp_path / "o").exists()
+
+
+def test_an_mpc_horizon_of_100000_is_refused(tmp_path, capsys):
+    sc = scenario(tmp_path, ("horizon = 20", "horizon = 100000"))
+    refused(capsys, ["track", sc, "--quiet", "--base-trajectory", str(PLAN_CSV), "--controller",
+                     "mpc"], "horizon", str(limits.MAX_MPC_HORIZON))
+
+
+def _chain(n: int, flat: bool = False) -> str:
+    """The 2-link URDF with ``n`` fixed links hung below the EE, chained or all on the EE."""
+    extra = "".join(f'<link name="x{k}"/><joint name="jx{k}" type="fixed"><parent link="'
+                    f'{"ee" if flat or k == 0 else f"x{k - 1}"}"/><child link="x{k}"/></joint>'
+                    for k in range(n))
+    return URDF_2LINK.replace("</robot>", extra + "</robot>")
+
+
+@pytest.mark.parametrize("n, flat", [(2000, False), (5000, False), (20000, False),
+                                     (20000, True)])
+def test_a_urdf_of_thousands_of_fixed_links_is_refused_in_seconds(tmp_path, capsys, n, flat):
+    path = tmp_path / "big.urdf"
+    path.write_text(_chain(n, flat))
+    began = time.perf_counter()
+    refused(capsys, ["info", str(path)], f"at most {limits.MAX_URDF_LINKS}")
+    assert time.perf_counter() - began < 10.0
+
+
+def test_a_pitch_limit_of_3_rad_is_refused_at_load(tmp_path, capsys):
+    path = tmp_path / "pitch.urdf"
+    text = URDF_2LINK.replace('pitch_limit="0.6"', 'pitch_limit="3.0"')
+    assert text != URDF_2LINK
+    path.write_text(text)
+    refused(capsys, ["info", str(path)], "pitch.urdf", "pitch_limit")
+    refused(capsys, ["plan", "--urdf", str(path), "--quiet", "--out", str(tmp_path / "o")],
+            "pitch_limit")
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("value", ["inf", "-inf", "nan"])
+def test_a_log_heading_that_is_not_finite_is_refused(capsys, value):
+    refused(capsys, ["track", "--quiet", "--base-trajectory", str(ULOG), f"--log-heading={value}",
+                     "--controller", "baseline"], "--log-heading", "finite")
+
+
+@pytest.mark.parametrize("flag", ["--log-start=1", "--log-heading=30"])
+def test_log_options_without_a_log_are_refused(capsys, flag):
+    refused(capsys, ["track", "--quiet", "--base-trajectory", str(PLAN_CSV), flag],
+            flag.partition("=")[0])
+
+
+def test_full_and_quick_together_are_refused(tmp_path, capsys):
+    refused(capsys, ["report", "--full", "--quick", "--out", str(tmp_path / "r")], "--full")
+
+
+def test_a_3_joint_arm_is_summarised(capsys):
+    assert main(["info", "quadrotor_3link"]) == 0
+    out = capsys.readouterr().out
+    assert "annulus" in out and out.count("    ") >= 3
+
+
+def test_a_3_joint_arm_is_compared(monkeypatch):
+    """The comparison's job on the 3-joint variant gets as far as its controllers (the figures
+    themselves are tested in test_compare.py)."""
+    import uavarm.experiments as ex
+    from uavarm.scenario import scenario_for_robot
+
+    flown = []
+    monkeypatch.setattr(ex, "compare_controllers",
+                        lambda sc, base, **kw: flown.append(sc.robot) or [])
+    res = ex._compare_job((scenario_for_robot("quadrotor_3link"),
+                           ROOT / "urdf" / "quadrotor_3link.urdf", 1, 10, 1.0))
+    assert res["error"] is None and [Path(f).stem for f in flown] == ["quadrotor_3link"]
+
+
+def test_an_error_of_the_planners_package_is_one_line(monkeypatch, capsys):
+    """An error type of ``planners`` that escapes the adapters is still one line, exit 2."""
+    import uavarm.cli as cli
+    from planners.errors import InvalidParameterError
+
+    def boom(args):
+        raise InvalidParameterError("VehicleLimits.mass must be > 0, got 0")
+
+    monkeypatch.setattr(cli, "cmd_info", boom)
+    refused(capsys, ["info", "quadrotor_2link"], "VehicleLimits.mass")
+
+
+def test_a_bad_option_value_is_one_line_without_usage(capsys):
+    line = refused(capsys, ["plan", "--seed", "-1"], "--seed")
+    assert "usage" not in line
+
+
+def test_the_console_script_has_no_traceback(tmp_path):
+    """The real entry point in its own process: one line, exit 2."""
+    sc = scenario(tmp_path, ("duration = 10.0", "duration = 1e9"))
+    proc = subprocess.run([sys.executable, "-m", "uavarm.cli", "plan", sc, "--quiet"],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1
