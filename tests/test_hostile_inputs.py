@@ -195,3 +195,12 @@ def test_the_console_script_has_no_traceback(tmp_path):
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("changes, match", [
+    ((("size = [0.3, 1.2]", "size = [0.3, 1.2]\nradius = 0.2"),), "radius does not apply"),
+    ((("radius = 0.25", "radius = 0.25\nsize = [1.0, 1.0]"),), "size does not apply"),
+    ((("max_iterations = 4000", "max_iterations = 500"),), "below iterations"),
+])
+def test_keys_that_cannot_apply_are_refused(tmp_path, capsys, changes, match):
+    refused(capsys, ["plan", scenario(tmp_path, *changes), "--quiet"], match)

@@ -641,8 +641,15 @@ def parse_scenario(text: str, source: str = "<string>", base_dir: str | os.PathL
         if ov["shape"] == "box":
             if ov["size"] is None or min(ov["size"]) <= 0:
                 raise ScenarioError(f"{where} is a box and needs size = [w, h] with w, h > 0")
+        idle = "radius" if ov["shape"] == "box" else "size"
+        if ov[idle] is not None:
+            raise ScenarioError(f"{where} is a {ov['shape']}: {idle} does not apply to it")
         obstacles.append(ObstacleSpec(**ov))
 
+    planner = PlannerSpec(**_section(source, "planner", raw.get("planner", {})))
+    if planner.max_iterations < planner.iterations:
+        raise ScenarioError(f"{source}: [planner] max_iterations = {planner.max_iterations} is "
+                            f"below iterations = {planner.iterations}")
     scenario = Scenario(
         name=head["name"] or default_name,
         description=head["description"],
@@ -653,7 +660,7 @@ def parse_scenario(text: str, source: str = "<string>", base_dir: str | os.PathL
         target=target,
         obstacles=tuple(obstacles),
         region=RegionSpec(**_section(source, "region", raw.get("region", {}))),
-        planner=PlannerSpec(**_section(source, "planner", raw.get("planner", {}))),
+        planner=planner,
         learning=LearningSpec(**_section(source, "learning", raw.get("learning", {}))),
         mpc=MpcSpec(**_section(source, "mpc", raw.get("mpc", {}))),
         disturbance=DisturbanceSpec(**_section(source, "disturbance",
