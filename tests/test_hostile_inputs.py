@@ -204,3 +204,92 @@ def test_the_console_script_has_no_traceback(tmp_path):
 ])
 def test_keys_that_cannot_apply_are_refused(tmp_path, capsys, changes, match):
     refused(capsys, ["plan", scenario(tmp_path, *changes), "--quiet"], match)
+
+
+# --------------------------------------------------------------------------- names and paths
+def _tree(root: Path) -> dict[str, bytes]:
+    """Every file under ``root`` with its content (what must not change)."""
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*"))
+            if p.is_file()}
+
+
+@pytest.mark.parametrize("name", ["../mynotes", "a/../../b", "/tmp/abs", "..", ".", "a/b",
+                                  "con", "NUL.txt", "", "x" * 101, "tab\there", "sp ace"])
+@pytest.mark.parametrize("verb", ["plan", "report", "train"])
+def test_a_scenario_name_that_is_a_path_is_refused(tmp_path, capsys, monkeypatch, name, verb):
+    """Traversal, absolute, reserved or odd names are refused before any work, and no file
+    outside the working folder (nor in it) changes."""
+    work = tmp_path / "work"
+    (work / "docs" / "mynotes").mkdir(parents=True)
+    (work / "docs" / "mynotes" / "notes.txt").write_text("mine")
+    (work / "docs" / "reports").mkdir()
+    (tmp_path / "mynotes").mkdir()
+    (tmp_path / "mynotes" / "keep.txt").write_text("mine too")
+    sc = scenario(work, ('name = "default"', f"name = {name!r}".replace("'", '"')
+                         if "\t" not in name else 'name = "tab\\there"'))
+    before = _tree(tmp_path)
+    monkeypatch.chdir(work)
+    argv = [verb, sc, "--quiet"] + (["--quick"] if verb == "report" else [])
+    refused(capsys, argv, "name")
+    assert _tree(tmp_path) == before
+
+
+@pytest.mark.parametrize("name", ["ok_name", "v1.2-test", "...x"])
+def test_safe_names_are_kept(tmp_path, name):
+    from uavarm.scenario import load_scenario
+
+    sc = load_scenario(scenario(tmp_path, ('name = "default"', f'name = "{name}"')))
+    assert sc.name == name
+
+
+def test_a_file_name_becomes_a_safe_default_name(tmp_path):
+    from uavarm.scenario import load_scenario
+
+    path = tmp_path / "my task (v2).toml"
+    path.write_text(DEFAULT.replace('name = "default"\n', ""))
+    assert load_scenario(path).name == "my_task__v2_"
+
+
+def test_a_default_output_folder_reached_through_a_link_out_is_refused(tmp_path, capsys,
+                                                                       monkeypatch):
+    """``runs/<scenario>`` is a symbolic link to a folder elsewhere: the plan is not written
+    there (the resolved path leaves ``runs/``), and the folder keeps its files."""
+    elsewhere = tmp_path / "elsewhere"
+    (elsewhere / "plan").mkdir(parents=True)
+    (elsewhere / "plan" / "mine.txt").write_text("mine")
+    work = tmp_path / "work"
+    (work / "runs").mkdir(parents=True)
+    (work / "runs" / "default").symlink_to(elsewhere, target_is_directory=True)
+    monkeypatch.chdir(work)
+    before = _tree(elsewhere)
+    refused(capsys, ["plan", "--quiet"], "outside")
+    assert _tree(elsewhere) == before
+
+
+def test_an_output_folder_that_is_a_link_is_not_replaced(tmp_path, capsys):
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    (elsewhere / "mine.txt").write_text("mine")
+    link = tmp_path / "out"
+    link.symlink_to(elsewhere, target_is_directory=True)
+    refused(capsys, ["plan", "--quiet", "--out", str(link)], "symbolic link")
+    assert link.is_symlink() and _tree(elsewhere) == {"mine.txt": b"mine"}
+
+
+def test_staged_dir_refuses_a_link_and_keeps_outside_files(tmp_path):
+    from uavarm.artifacts import OutputError, output_path, staged_dir
+
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    (elsewhere / "f").write_text("x")
+    (tmp_path / "root").mkdir()
+    (tmp_path / "root" / "l").symlink_to(elsewhere, target_is_directory=True)
+    with pytest.raises(OutputError, match="symbolic link"):
+        with staged_dir(tmp_path / "root" / "l"):
+            pass
+    with pytest.raises(OutputError, match="outside"):
+        output_path(tmp_path / "root", "l", "plan")
+    for bad in ("..", "../x", "/abs"):
+        with pytest.raises(OutputError, match="folder name"):
+            output_path(tmp_path / "root", bad)
+    assert (elsewhere / "f").read_text() == "x"

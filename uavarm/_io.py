@@ -1,13 +1,43 @@
-"""Atomic file writes: a temp file in the destination folder, then ``os.replace``."""
+"""Atomic file writes (a temp file in the destination folder, then ``os.replace``) and the
+names that may become part of an output path."""
 
 from __future__ import annotations
 
 import contextlib
 import os
+import re
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 from typing import IO
+
+#: A name that may become one component of an output path: letters, digits, ``-``, ``_``, ``.``.
+SAFE_NAME = re.compile(r"[A-Za-z0-9_.-]{1,100}")
+#: Names a file system keeps for itself (``.`` and ``..``) or a Windows one (devices).
+RESERVED_NAMES = frozenset({".", "..", "con", "prn", "aux", "nul",
+                            *(f"com{k}" for k in range(1, 10)),
+                            *(f"lpt{k}" for k in range(1, 10))})
+
+
+def unsafe_name(name: str) -> str:
+    """Why ``name`` cannot be one component of an output path, or "" when it can.
+
+    A safe name is 1 to 100 letters, digits, ``-``, ``_`` and ``.``, and not ``.``, ``..`` or a
+    reserved device name (``con``, ``nul``, ``com1``, ...), so that it names one folder inside
+    the output directory and nothing else.
+    """
+    if not isinstance(name, str) or not SAFE_NAME.fullmatch(name):
+        return ("must be 1 to 100 letters, digits, '-', '_' or '.' (it becomes a folder name), "
+                f"got {name!r}")
+    if name.lower().split(".")[0] in RESERVED_NAMES or name in RESERVED_NAMES:
+        return f"{name!r} is a reserved name, not a folder of its own"
+    return ""
+
+
+def safe_stem(stem: str) -> str:
+    """``stem`` (e.g. a file's name) made a safe name: other characters become ``_``."""
+    out = re.sub(r"[^A-Za-z0-9_.-]", "_", stem)[:100]
+    return out if not unsafe_name(out) else "scenario"
 
 
 @contextlib.contextmanager

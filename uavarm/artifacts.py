@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from uavarm._io import unsafe_name
 from uavarm.errors import UavarmError
 
 #: Home of the exported missions when none is given: PX4's SITL default home (Zurich).
@@ -25,15 +26,52 @@ class OutputError(UavarmError):
     """An output folder cannot be written (it is a file, or not writable)."""
 
 
+def output_path(root: str | os.PathLike[str], *names: str) -> Path:
+    """``root / name / ...`` for names that may become output folders (a scenario's name, a
+    stage's), checked to stay inside ``root`` once resolved (symbolic links followed).
+
+    Raises
+    ------
+    OutputError
+        When a name is not a safe name (:func:`uavarm._io.unsafe_name`) or the path resolves
+        outside ``root``.
+    """
+    root = Path(root)
+    for name in names:
+        if why := unsafe_name(name):
+            raise OutputError(f"output folder name {why}")
+    out = root.joinpath(*names)
+    inside(out, root)
+    return out
+
+
+def inside(path: str | os.PathLike[str], root: str | os.PathLike[str]) -> Path:
+    """``path``, once checked to resolve inside ``root`` (symbolic links followed).
+
+    Raises
+    ------
+    OutputError
+        When it resolves elsewhere (a ``..`` or a link that leads out).
+    """
+    real, top = Path(path).resolve(), Path(root).resolve()
+    if real != top and top not in real.parents:
+        raise OutputError(f"{path}: resolves to {real}, outside {top}; uavarm writes only "
+                          f"inside the output folder")
+    return Path(path)
+
+
 def check_output_dir(out: str | os.PathLike[str]) -> Path:
     """Fail early (before any work) when ``out`` cannot become a folder.
 
     Raises
     ------
     OutputError
-        When ``out`` is an existing file, or its nearest existing parent is not writable.
+        When ``out`` is an existing file or a symbolic link, or its nearest existing parent is
+        not writable.
     """
     out = Path(out)
+    if out.is_symlink():
+        raise OutputError(f"{out}: is a symbolic link; give the folder it points to")
     if out.exists() and not out.is_dir():
         raise OutputError(f"{out}: is a file, not a folder")
     parent = out.parent
@@ -51,9 +89,12 @@ def staged_dir(out: str | os.PathLike[str]) -> Iterator[Path]:
     Raises
     ------
     OutputError
-        When ``out`` is an existing file, or its parent cannot be created or written.
+        When ``out`` is an existing file or a symbolic link (replacing it would write where it
+        points), or its parent cannot be created or written.
     """
     out = Path(out)
+    if out.is_symlink():
+        raise OutputError(f"{out}: is a symbolic link; give the folder it points to")
     if out.exists() and not out.is_dir():
         raise OutputError(f"{out}: is a file, not a folder")
     try:

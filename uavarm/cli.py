@@ -180,7 +180,9 @@ def cmd_report(args: argparse.Namespace) -> int:
     if args.full and args.quick:
         raise UavarmError("--full and --quick contradict each other: pass one")
     scenario = _scenario(args)
-    out = Path(args.out) if args.out else Path("docs") / "reports" / scenario.name
+    from uavarm.artifacts import output_path
+
+    out = Path(args.out) if args.out else output_path(Path("docs") / "reports", scenario.name)
     result = write_report(scenario, out, ReportOptions(full=args.full, quick=args.quick),
                           say=lambda line: _say(args, line))
     if args.json:
@@ -227,13 +229,15 @@ def cmd_plan(args: argparse.Namespace) -> int:
         DEFAULT_HOME,
         check_output_dir,
         dumps,
+        output_path,
         plan_figures,
         write_plan,
     )
     from uavarm.planning import plan_scenario
 
     scenario = _scenario(args)
-    out = check_output_dir(args.out if args.out else Path("runs") / scenario.name / "plan")
+    out = check_output_dir(args.out if args.out else
+                           output_path("runs", scenario.name, "plan"))
     _say(args, f"planning {scenario.name} ...")
     began = time.perf_counter()
     sp = plan_scenario(scenario, seed=args.seed, algorithm=args.planner)
@@ -286,7 +290,7 @@ def _learn_settings(args: argparse.Namespace, spec):
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    from uavarm.artifacts import check_output_dir, dumps
+    from uavarm.artifacts import check_output_dir, dumps, output_path
     from uavarm.control.qlearning import (
         MdpSpec,
         TrainingInterrupted,
@@ -304,7 +308,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     spec = scenario.learning
     settings = _learn_settings(args, spec)
     seed = scenario.seed if args.seed is None else args.seed
-    out = check_output_dir(args.out if args.out else Path("runs") / scenario.name / "train")
+    out = check_output_dir(args.out if args.out else
+                           output_path("runs", scenario.name, "train"))
     ckpt = Path(args.checkpoint) if args.checkpoint else out / "checkpoint.npz"
     resume = load_checkpoint(ckpt) if args.resume else None
     if resume is None and ckpt.exists() and not args.force:

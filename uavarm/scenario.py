@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from uavarm import limits as L
+from uavarm._io import safe_stem, unsafe_name
 from uavarm.errors import ScenarioError, UavarmError
 
 SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
@@ -609,6 +610,8 @@ def parse_scenario(text: str, source: str = "<string>", base_dir: str | os.PathL
         raise ScenarioError(f"{source}: unknown section [{unknown_tables[0]}]; sections are "
                             f"{', '.join(sorted(sections))}")
     head = _section(source, "", top)
+    if head["name"] is not None and (why := unsafe_name(head["name"])):
+        raise ScenarioError(f"{source}: name {why}")
 
     tv = _section(source, "target", raw.get("target", {}))
     kind = tv["kind"]
@@ -651,7 +654,7 @@ def parse_scenario(text: str, source: str = "<string>", base_dir: str | os.PathL
         raise ScenarioError(f"{source}: [planner] max_iterations = {planner.max_iterations} is "
                             f"below iterations = {planner.iterations}")
     scenario = Scenario(
-        name=head["name"] or default_name,
+        name=head["name"] if head["name"] is not None else safe_stem(default_name),
         description=head["description"],
         robot=head["robot"],
         lock=head["lock"] or (),
