@@ -293,3 +293,23 @@ def test_staged_dir_refuses_a_link_and_keeps_outside_files(tmp_path):
         with pytest.raises(OutputError, match="folder name"):
             output_path(tmp_path / "root", bad)
     assert (elsewhere / "f").read_text() == "x"
+
+
+# --------------------------------------------------------------------------- truthful figures
+@pytest.mark.parametrize("change", [("wind_force = [0.0, 0.0]", "wind_force = [1e6, 0]"),
+                                    ("initial_offset = [0.0, 0.0]",
+                                     "initial_offset = [100, 0]")])
+def test_a_run_stopped_at_once_says_so_first_and_scores_the_whole_target(tmp_path, capsys,
+                                                                        change):
+    import json
+
+    sc = scenario(tmp_path, change)
+    argv = ["track", sc, "--quiet", "--base-trajectory", str(PLAN_CSV), "--controller",
+            "baseline"]
+    assert main(argv) == 0
+    out = capsys.readouterr().out
+    assert out.splitlines()[0].startswith("STOPPED at t = ")
+    assert main(argv + ["--json"]) == 0
+    f = json.loads(capsys.readouterr().out)
+    assert not f["completed"] and f["flown_fraction"] < 0.05 and f["target_s"] == 10.0
+    assert 0.0 <= f["accuracy_pct"] <= 100.0 * f["flown_fraction"] + 1e-9

@@ -57,3 +57,21 @@ def test_returns():
 def test_bad_input(call):
     with pytest.raises(ValueError):
         call()
+
+
+def test_a_stopped_run_is_scored_over_the_whole_target():
+    """Samples not flown count as missed (distance = reach, reward 0): the accuracy is clamped
+    to [0, 100] % and never above the share flown."""
+    from uavarm.metrics import tracking_metrics
+
+    ee = np.zeros((2, 2))
+    m = tracking_metrics(ee, ee, reach=1.0, samples=200)
+    assert m.flown_fraction == pytest.approx(0.01)
+    assert m.accuracy_pct == pytest.approx(1.0) and m.accuracy_pct <= 100 * m.flown_fraction
+    assert m.ade_m == pytest.approx(198 / 200) and m.max_error_m == 1.0
+    far = tracking_metrics(ee, ee + 100.0, reach=0.9)
+    assert far.accuracy_pct == 0.0
+    whole = tracking_metrics(ee, ee, reach=1.0)
+    assert whole.accuracy_pct == 100.0 and whole.flown_fraction == 1.0
+    with pytest.raises(ValueError, match="below"):
+        tracking_metrics(ee, ee, reach=1.0, samples=1)

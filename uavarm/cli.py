@@ -437,6 +437,11 @@ def cmd_track(args: argparse.Namespace) -> int:
     if args.json:
         print(dumps(f))
     else:
+        if f["events"]:  # the stop first: the figures below are over the whole target
+            e = f["events"][0]
+            print(f"STOPPED at t = {e['t']:.3f} s of {f['target_s']:.2f} s: {e['kind']}: "
+                  f"{e['detail']}; {100 * (1 - f['flown_fraction']):.1f} % of the target not "
+                  f"flown counts as missed")
         print(f"{f['arm_controller']} arm, {f['base_controller']} base ({f['base_mode']}, "
               f"{'estimated' if f['use_estimate'] else 'true'} pose, arm mass x"
               f"{f['arm_mass_scale']:g}) on {source}: {f['simulated_s']:.2f} s simulated in "
@@ -455,8 +460,8 @@ def cmd_track(args: argparse.Namespace) -> int:
                 print(f"  {line}")
             if len(c["fallback_events"]) > 3:
                 print(f"  ... {len(c['fallback_events']) - 3} more fallbacks")
-        for e in f["events"]:
-            print(f"  stopped at t = {e['t']:.3f} s: {e['kind']}: {e['detail']}")
+        for e in f["events"][1:]:
+            print(f"  also at t = {e['t']:.3f} s: {e['kind']}: {e['detail']}")
     return 0
 
 

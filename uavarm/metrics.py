@@ -4,8 +4,14 @@ DESIGN.md defines the figures of merit that every arm controller (Q-learning, MP
 
 - ADE: mean Euclidean distance between EE and target over the samples [m];
 - RMSE: root mean square of that distance [m];
-- accuracy: ``100 (1 - ADE / reach)`` [%], with reach the arm's full length ``l1 + l2``;
+- accuracy: ``100 (1 - ADE / reach)`` [%], with reach the arm's full length ``l1 + l2``, clamped
+  to [0, 100] %;
 - average reward: the mean per-step reward, at most :data:`REWARD_MAX` per step.
+
+A run stopped before the end of its target (an event: a joint limit, a divergence) is scored over
+the whole target: each sample it did not fly counts as missed, at the distance ``reach`` and with
+reward 0 (:func:`tracking_metrics` with ``samples``). Its accuracy is then at most the share of
+the target that was flown.
 
 The per-step reward is a function of the EE-target distance ``d`` [m] with a scale ``s`` [m]:
 
@@ -57,7 +63,8 @@ def rmse(ee: ArrayLike, target: ArrayLike) -> float:
 
 
 def accuracy(ee: ArrayLike, target: ArrayLike, reach: float) -> float:
-    """The paper's accuracy ``100 (1 - ADE / reach)`` [%]; ``reach`` [m] is the arm's length.
+    """The paper's accuracy ``100 (1 - ADE / reach)`` [%], clamped to [0, 100] % (an EE farther
+    than ``reach`` [m], the arm's length, on average has tracked nothing).
 
     Raises
     ------
@@ -66,7 +73,11 @@ def accuracy(ee: ArrayLike, target: ArrayLike, reach: float) -> float:
     """
     if not (np.isfinite(reach) and reach > 0.0):
         raise ValueError(f"reach must be > 0 m, got {reach!r}")
-    return 100.0 * (1.0 - ade(ee, target) / reach)
+    return _accuracy_of(ade(ee, target), reach)
+
+
+def _accuracy_of(ade_m: float, reach: float) -> float:
+    return float(min(100.0, max(0.0, 100.0 * (1.0 - ade_m / reach))))
 
 
 def step_reward(distance: ArrayLike, shape: str = "exponential",
@@ -117,6 +128,7 @@ class TrackingMetrics:
     max_error_m: float  # [m] largest EE-target distance
     accuracy_pct: float  # [%] 100 (1 - ADE / reach)
     avg_reward: float  # [-] mean per-step reward (<= 10)
+    flown_fraction: float = 1.0  # [-] share of the target's samples that were flown
 
     def as_dict(self) -> dict[str, float]:
         """Plain-data copy (JSON-ready)."""
@@ -126,16 +138,39 @@ class TrackingMetrics:
 
 def tracking_metrics(ee: ArrayLike, target: ArrayLike, reach: float, *,
                      rewards: ArrayLike | None = None, shape: str = "exponential",
-                     scale: float = 0.1) -> TrackingMetrics:
+                     scale: float = 0.1, samples: int | None = None) -> TrackingMetrics:
     """All figures of merit of an EE trajectory ``ee`` (N, 2) [m] against ``target`` (N, 2).
 
     The average reward is the mean of ``rewards`` when given (e.g. the per-step rewards of an
     MDP rollout, which exclude the start sample), else the mean :func:`step_reward` of the
     samples 1..N-1 (every sample after the start) with ``shape`` and ``scale``.
+
+    ``samples`` is the target's whole length when the run stopped after N of them: the other
+    ``samples - N`` count as missed, each at the distance ``reach`` [m] with reward 0, so that
+    every figure is over the whole target and the accuracy is at most ``100 N / samples`` %.
+
+    Raises
+    ------
+    ValueError
+        For shapes that differ, a reach that is not positive, or ``samples`` below N.
     """
     d = distances(ee, target)
+    if not (np.isfinite(reach) and reach > 0.0):
+        raise ValueError(f"reach must be > 0 m, got {reach!r}")
     if rewards is None:
         rewards = step_reward(d[1:] if d.size > 1 else d, shape, scale)
-    return TrackingMetrics(ade_m=float(d.mean()), rmse_m=float(np.sqrt(np.mean(d * d))),
-                           max_error_m=float(d.max()), accuracy_pct=accuracy(ee, target, reach),
-                           avg_reward=average_reward(rewards))
+    rewards = np.asarray(rewards, dtype=float)
+    total = d.size if samples is None else int(samples)
+    if total < d.size:
+        raise ValueError(f"samples = {total} is below the {d.size} samples flown")
+    missed = total - d.size
+    if missed:
+        d = np.concatenate((d, np.full(missed, float(reach))))
+        rewards = np.concatenate((rewards, np.zeros(missed)))
+    ade_m = float(d.mean())
+    flown = (total - missed) / total
+    return TrackingMetrics(ade_m=ade_m, rmse_m=float(np.sqrt(np.mean(d * d))),
+                           max_error_m=float(d.max()),
+                           accuracy_pct=min(_accuracy_of(ade_m, reach), 100.0 * flown),
+                           avg_reward=average_reward(rewards),
+                           flown_fraction=flown)

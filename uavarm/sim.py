@@ -193,9 +193,17 @@ class SimResult:
         return self.simulated_seconds / self.wall_seconds if self.wall_seconds > 0 else math.inf
 
     @property
+    def target_samples(self) -> int:
+        """Arm samples of the whole span asked for (``arm_t`` holds the ones flown)."""
+        steps = int(round(self.duration * self.settings.physics_rate))
+        return steps // int(round(self.settings.physics_rate / self.settings.arm_rate)) + 1
+
+    @property
     def metrics(self) -> TrackingMetrics:
-        """ADE, RMSE, accuracy (:func:`uavarm.metrics.tracking_metrics`) at the arm samples."""
-        return tracking_metrics(self.arm_ee, self.arm_target, self.reach)
+        """ADE, RMSE, accuracy (:func:`uavarm.metrics.tracking_metrics`) over the whole target:
+        after a stop, the samples not flown count as missed."""
+        return tracking_metrics(self.arm_ee, self.arm_target, self.reach,
+                                samples=max(self.target_samples, self.arm_t.size))
 
     @property
     def base_deviation(self) -> NDArray[np.float64]:
@@ -232,6 +240,8 @@ class SimResult:
             "arm_mass_scale": self.disturbance.arm_mass_scale,
             "completed": self.completed,
             "simulated_s": self.simulated_seconds,
+            "target_s": self.duration,
+            "flown_fraction": m.flown_fraction,
             "rmse_m": m.rmse_m,
             "ade_m": m.ade_m,
             "max_error_m": m.max_error_m,
