@@ -313,3 +313,35 @@ def test_a_run_stopped_at_once_says_so_first_and_scores_the_whole_target(tmp_pat
     f = json.loads(capsys.readouterr().out)
     assert not f["completed"] and f["flown_fraction"] < 0.05 and f["target_s"] == 10.0
     assert 0.0 <= f["accuracy_pct"] <= 100.0 * f["flown_fraction"] + 1e-9
+
+
+# --------------------------------------------------------------------------- hover
+def test_a_vehicle_that_cannot_hover_is_refused_unless_allowed(tmp_path, capsys):
+    out = tmp_path / "weak.urdf"
+    refused(capsys, ["urdf", str(out), "--max-thrust-per-side", "1"], "cannot hover",
+            "--allow-no-hover")
+    assert not out.exists()
+    assert main(["urdf", str(out), "--max-thrust-per-side", "1", "--allow-no-hover"]) == 0
+    capsys.readouterr()
+    refused(capsys, ["info", str(out)], "weak.urdf", "cannot hover")
+    assert main(["info", str(out), "--allow-no-hover"]) == 0
+    assert "hover needs" in capsys.readouterr().out
+    refused(capsys, ["plan", "--urdf", str(out), "--quiet", "--out", str(tmp_path / "o")],
+            "cannot hover")
+    heavy = tmp_path / "heavy.urdf"
+    heavy.write_text(URDF_2LINK.replace('<mass value="1.5"/>', '<mass value="1e6"/>', 1))
+    assert heavy.read_text() != URDF_2LINK
+    refused(capsys, ["info", str(heavy)], "cannot hover")
+
+
+def test_the_scenario_key_allows_a_vehicle_that_cannot_hover(tmp_path):
+    from uavarm.scenario import load_scenario
+
+    path = tmp_path / "s.toml"
+    path.write_text(DEFAULT.replace("[target]", "[uav]\nmax_thrust_per_side = 1.0\n\n[target]",
+                                    1))
+    with pytest.raises(Exception, match="cannot hover"):
+        load_scenario(path).load_robot()
+    path.write_text(DEFAULT.replace("[target]", "[uav]\nmax_thrust_per_side = 1.0\n"
+                                    "allow_no_hover = true\n\n[target]", 1))
+    assert load_scenario(path).load_robot().thrust.max_thrust_per_side == 1.0

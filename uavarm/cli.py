@@ -91,6 +91,9 @@ def _robot_arguments(p: argparse.ArgumentParser, urdf: bool = True) -> None:
                    metavar="NAME=ANGLE",
                    help="hold arm joint NAME fixed at ANGLE [rad] (repeatable), over the "
                         "scenario's lock table; e.g. a 5-joint arm's wrist roll and yaw")
+    p.add_argument("--allow-no-hover", action="store_true",
+                   help="load a vehicle whose rotors cannot hold its weight at hover "
+                        "(refused otherwise)")
 
 
 def _scenario(args: argparse.Namespace):
@@ -109,13 +112,16 @@ def _scenario(args: argparse.Namespace):
     if getattr(args, "lock", None):
         merged = dict(changes.get("lock", scenario.lock)) | dict(args.lock)
         changes["lock"] = tuple(sorted(merged.items()))
+    if getattr(args, "allow_no_hover", False):
+        changes["uav"] = replace(scenario.uav, allow_no_hover=True)
     return replace(scenario, **changes) if changes else scenario
 
 
 def cmd_info(args: argparse.Namespace) -> int:
     from uavarm.robots import load_robot
 
-    robot = load_robot(args.urdf, ee_frame=args.ee_frame, lock=dict(args.lock or ()))
+    robot = load_robot(args.urdf, ee_frame=args.ee_frame, lock=dict(args.lock or ()),
+                       allow_no_hover=args.allow_no_hover)
     summary = robot.summary()
     if args.json:
         print(json.dumps(summary, indent=2))
@@ -165,7 +171,11 @@ def cmd_urdf(args: argparse.Namespace) -> int:
     if not out.parent.is_dir():
         raise UavarmError(f"{out.parent}: no such folder")
     text = to_urdf(params)
-    AerialManipulator.from_xml(text, source=str(out))  # the written file must load
+    robot = AerialManipulator.from_xml(text, source=str(out))  # the written file must load
+    if not args.allow_no_hover:
+        from uavarm.robots import check_hover
+
+        check_hover(robot)
     try:
         write_text_atomic(out, text)
     except OSError as exc:
@@ -533,6 +543,8 @@ def cmd_compare(args: argparse.Namespace) -> int:
         tasks = [(replace(scenario_for_robot(n), lock=scenario.lock) if args.lock
                   else scenario_for_robot(n), urdf_dir() / f"{n}.urdf")
                  for n in variant_names()]
+    if args.allow_no_hover:
+        tasks = [(replace(sc, uav=replace(sc.uav, allow_no_hover=True)), u) for sc, u in tasks]
     results = run_comparison(tasks, seeds=args.seeds, workers=args.workers,
                              episodes=1500 if args.quick else None,
                              duration=3.0 if args.quick else None,
@@ -798,6 +810,8 @@ def build_parser() -> argparse.ArgumentParser:
     u.add_argument("--pitch-limit", type=float, metavar="RAD", help="allowed |pitch| [rad]")
     u.add_argument("--no-base-joints", action="store_true",
                    help="write the body as root link (no world/base_x/base_z/base_pitch)")
+    u.add_argument("--allow-no-hover", action="store_true",
+                   help="write a vehicle whose rotors cannot hold its weight at hover")
     u.add_argument("--force", action="store_true", help="overwrite an existing file")
     u.set_defaults(func=cmd_urdf)
     return p

@@ -7,7 +7,7 @@ from collections.abc import Mapping
 from pathlib import Path
 
 from uavarm.errors import ModelError
-from uavarm.model import AerialManipulator, ThrustParameters
+from uavarm.model import GRAVITY, AerialManipulator, ThrustParameters
 
 DEFAULT_ROBOT = "quadrotor_2link"
 
@@ -56,7 +56,36 @@ def find_urdf(spec: str | os.PathLike[str], relative_to: str | os.PathLike[str] 
 def load_robot(spec: str | os.PathLike[str] = DEFAULT_ROBOT,
                relative_to: str | os.PathLike[str] | None = None, ee_frame: str | None = None,
                thrust: ThrustParameters | None = None,
-               lock: Mapping[str, float] | None = None) -> AerialManipulator:
+               lock: Mapping[str, float] | None = None,
+               allow_no_hover: bool = False) -> AerialManipulator:
     """Load a shipped variant by name, or a URDF by path (see :func:`find_urdf`), with the
-    joints in ``lock`` (name -> angle [rad]) held fixed."""
-    return AerialManipulator.from_urdf(find_urdf(spec, relative_to), ee_frame, thrust, lock)
+    joints in ``lock`` (name -> angle [rad]) held fixed.
+
+    Raises
+    ------
+    ModelError
+        For a URDF that cannot be loaded, and for a vehicle whose rotors cannot hold its weight
+        at hover (:func:`check_hover`) unless ``allow_no_hover``.
+    """
+    robot = AerialManipulator.from_urdf(find_urdf(spec, relative_to), ee_frame, thrust, lock)
+    if not allow_no_hover:
+        check_hover(robot)
+    return robot
+
+
+def check_hover(robot: AerialManipulator) -> None:
+    """Refuse a vehicle whose rotors, at full thrust, cannot hold its weight at hover.
+
+    Raises
+    ------
+    ModelError
+        Naming the file, the weight [N] and the full thrust [N].
+    """
+    weight = robot.total_mass * GRAVITY  # [N]
+    if weight > robot.thrust.max_total_thrust:
+        raise ModelError(f"{robot.source}: the vehicle weighs {weight:.4g} N "
+                         f"({robot.total_mass:.4g} kg) and its rotors give at most "
+                         f"{robot.thrust.max_total_thrust:.4g} N: it cannot hover "
+                         f"({100 * weight / robot.thrust.max_total_thrust:.0f} % of full "
+                         f"thrust); pass --allow-no-hover (or [uav] allow_no_hover = true) to "
+                         f"load it anyway")

@@ -59,6 +59,9 @@ SCHEMA: dict[str, dict[str, Key]] = {
                                    "the URDF's, else 15)", "N", above=0.0, maximum=1e9),
         "pitch_limit": Key("float", None, "allowed |pitch| (default: the URDF's, else 0.6)",
                            "rad", above=0.0, maximum=1.5),
+        "allow_no_hover": Key("bool", False, "load a vehicle whose rotors cannot hold its "
+                              "weight at hover (refused otherwise; `--allow-no-hover` on the "
+                              "command line)"),
     },
     "target": {
         "kind": Key("str", "polyline", "shape of the EE target",
@@ -356,6 +359,7 @@ class UavSpec:
     rotor_arm: float | None = None  # [m]
     max_thrust_per_side: float | None = None  # [N]
     pitch_limit: float | None = None  # [rad]
+    allow_no_hover: bool = False  # load a vehicle that cannot hover
 
 
 @dataclass(frozen=True)
@@ -385,14 +389,17 @@ class Scenario:
         joints fixed and the ``[uav]`` keys given over the URDF's thrust parameters."""
         from uavarm.robots import load_robot
 
-        robot = load_robot(self.robot, relative_to=self.base_dir, lock=dict(self.lock))
-        given = {k: v for k, v in vars(self.uav).items() if v is not None}
+        given = {k: v for k, v in vars(self.uav).items()
+                 if v is not None and k != "allow_no_hover"}
+        robot = load_robot(self.robot, relative_to=self.base_dir, lock=dict(self.lock),
+                           allow_no_hover=self.uav.allow_no_hover or bool(given))
         if not given:
             return robot
         from dataclasses import replace as _replace
 
         return load_robot(self.robot, relative_to=self.base_dir, lock=dict(self.lock),
-                          thrust=_replace(robot.thrust, **given))
+                          thrust=_replace(robot.thrust, **given),
+                          allow_no_hover=self.uav.allow_no_hover)
 
     def build_target(self):
         """The :class:`~uavarm.targets.Target` of the ``[target]`` section."""
