@@ -1,11 +1,15 @@
 """Planning on 50 seeded random solvable scenarios: OMPL planners side by side and a naive baseline.
 
-Each scenario has a random overhead polyline target for the default arm, two static obstacles
-and one that crosses the UAV's way. For every planner the success rate (a plan that passes the
+Each draw picks a 2-joint arm (link lengths l1 in [0.45, 0.65] m, l2 in [0.3, 0.5] m, link masses
+0.55 kg/m, body mass 1.5 to 1.8 kg, mount 0.1 to 0.12 m; one draw in three the default arm), an
+overhead EE target (a polyline, or an arc over a span of 0.5 to 1.0 m radius), one or two static
+obstacles under the target (discs, or boxes standing on the ground) and one disc that crosses the
+UAV's way near the base's height. For every planner the success rate (a plan that passes the
 dense re-check and smooths into a flyable trajectory), the median and 90th-percentile planning
-time (wall, including the planning process's start-up, and OMPL's solve alone) and the smallest
-TTC are reported; the naive baseline flies the base at a fixed offset below the target and
-succeeds when that path keeps clear of the obstacles with TTC >= ttc_min.
+time (wall, including the planning process's start-up, and OMPL's solve alone), the smallest TTC
+and the failures by class (no path found, smoothing failed, ...) are reported; the naive
+baseline flies the base at a fixed offset below the target and succeeds when that path keeps
+clear of the obstacles with TTC >= ttc_min.
 
 Only solvable scenarios are benchmarked. A draw is rejected when its start (the region's deepest
 point at t0) is within ``uav_radius`` + 5 cm of an obstacle, or when
@@ -14,9 +18,10 @@ point at t0) is within ``uav_radius`` + 5 cm of an obstacle, or when
 draw is either *blocked* -- a proof that no plan exists: the start is invalid, no velocity gives
 it TTC >= ttc_min, at some time the obstacles cover the whole feasible region ("region
 closed"), or no position the UAV can reach at its speed limit is free ("unreachable") -- or
-*undecided* (no proof either way). Draws go on until ``--scenarios`` are accepted; the counts of
-rejected draws by reason are printed. ``--reference-iterations N`` adds an RRT* run with N
-iterations as a large-budget reference.
+*undecided* (no proof either way), or its arm cannot reach the target at all. Draws go on until
+``--scenarios`` are accepted; the counts of rejected draws by reason are printed.
+``--reference-iterations N`` adds an RRT* run with N iterations as a large-budget reference;
+``--easy`` gives the earlier draws (default arm, polyline target, two static discs).
 
     uv run python benchmarks/plan.py [--scenarios 50] [--planners RRTstar RRTConnect ...]
 
@@ -31,21 +36,25 @@ import time
 from collections import Counter
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import replace
+from pathlib import Path
+from tempfile import TemporaryDirectory
 
 import numpy as np
+from numpy.typing import NDArray
 
 from planners.ompl_planner import PlannerSettings, evaluate_path
 from planners.solvability import certify
 from uavarm.errors import UavarmError
 from uavarm.planning import plan_scenario
 from uavarm.scenario import build_region, parse_scenario
+from uavarm.urdf_gen import VariantParameters, write_variant
 
 TEMPLATE = """
 name = "random-{k}"
 seed = {seed}
+robot = "{robot}"
 [target]
-kind = "polyline"
-points = {points}
+{target}
 duration = 10.0
 dt = 0.05
 {obstacles}
@@ -54,7 +63,7 @@ z_min = 0.5
 erosion = 0.1
 """
 
-OBSTACLE = """
+CIRCLE = """
 [[obstacles]]
 shape = "circle"
 center = [{x:.3f}, {z:.3f}]
@@ -62,34 +71,96 @@ radius = {r:.3f}
 velocity = [{vx:.3f}, {vz:.3f}]
 """
 
+BOX = """
+[[obstacles]]
+shape = "box"
+center = [{x:.3f}, {z:.3f}]
+size = [{w:.3f}, {h:.3f}]
+"""
+
 NAIVE_OFFSET = np.array([0.0, -0.6])  # [m] base below the target: the arm reaches straight up
 START_CLEARANCE = 0.05  # [m] the start keeps this much more than uav_radius from obstacles
+LINK_DENSITY = 0.55  # [kg/m] mass per metre of a drawn arm's links
 
 
-def random_scenario(k: int, rng: np.random.Generator):
-    """One random draw: the scenario ``random-k`` (seed k) and its feasible region."""
-    x0, z0 = rng.uniform(-0.3, 0.3), rng.uniform(2.1, 2.8)
-    pts = [[x0, z0]]
-    for _ in range(2):
-        pts.append([pts[-1][0] + rng.uniform(0.8, 1.4), pts[-1][1] + rng.uniform(-0.35, 0.35)])
+def random_arm(k: int, rng: np.random.Generator, folder: Path) -> str:
+    """A drawn 2-joint variant written to ``folder`` (its path), or the default arm's name."""
+    if rng.uniform() < 1.0 / 3.0:
+        return "quadrotor_2link"
+    lengths = (round(float(rng.uniform(0.45, 0.65)), 3), round(float(rng.uniform(0.3, 0.5)), 3))
+    params = VariantParameters(
+        name=f"random_arm_{k}", description="drawn by benchmarks/plan.py",
+        link_lengths=lengths, link_masses=tuple(round(LINK_DENSITY * v, 3) for v in lengths),
+        body_mass=round(float(rng.uniform(1.5, 1.8)), 3),
+        mount_offset=round(float(rng.uniform(0.1, 0.12)), 3))
+    return str(write_variant(params, folder / f"random_arm_{k}.urdf"))
+
+
+def random_target(rng: np.random.Generator) -> tuple[str, NDArray]:
+    """The [target] keys of an overhead polyline or arc, and its vertices (or 3 arc points)."""
+    if rng.uniform() < 0.5:
+        x0, z0 = rng.uniform(-0.3, 0.3), rng.uniform(2.1, 2.8)
+        pts = [[x0, z0]]
+        for _ in range(2):
+            pts.append([pts[-1][0] + rng.uniform(0.8, 1.4),
+                        pts[-1][1] + rng.uniform(-0.35, 0.35)])
+        pts = np.round(pts, 3)
+        return f'kind = "polyline"\npoints = {json.dumps(pts.tolist())}', pts
+    r = rng.uniform(0.5, 1.0)
+    a0, a1 = rng.uniform(140.0, 170.0), rng.uniform(10.0, 40.0)
+    if rng.uniform() < 0.5:  # either way round
+        a0, a1 = a1, a0
+    c = np.array([rng.uniform(0.6, 1.4), rng.uniform(2.4, 2.9) - r])
+    ang = np.radians([a0, 0.5 * (a0 + a1), a1])
+    pts = np.round(c + r * np.column_stack([np.cos(ang), np.sin(ang)]), 3)
+    return (f'kind = "arc"\ncenter = [{c[0]:.3f}, {c[1]:.3f}]\nradius = {r:.3f}\n'
+            f"start_deg = {a0:.2f}\nend_deg = {a1:.2f}"), pts
+
+
+def random_scenario(k: int, rng: np.random.Generator, folder: Path, easy: bool = False):
+    """One random draw: the scenario ``random-k`` (seed k) and its feasible region.
+
+    Raises UavarmError when the drawn arm cannot reach the drawn target.
+    """
+    if easy:
+        robot = "quadrotor_2link"
+        x0, z0 = rng.uniform(-0.3, 0.3), rng.uniform(2.1, 2.8)
+        pts = [[x0, z0]]
+        for _ in range(2):
+            pts.append([pts[-1][0] + rng.uniform(0.8, 1.4),
+                        pts[-1][1] + rng.uniform(-0.35, 0.35)])
+        target = f'kind = "polyline"\npoints = {json.dumps(np.round(pts, 3).tolist())}'
+    else:
+        robot = random_arm(k, rng, folder)
+        target, pts = random_target(rng)
+    bare = parse_scenario(TEMPLATE.format(k=k, seed=k, robot=robot, target=target,
+                                          obstacles=""), f"random-{k}")
+    region = build_region(bare)
     obstacles = []
-    for _ in range(2):  # static, somewhere under the target
+    for _ in range(2 if easy else int(rng.integers(1, 3))):  # static, somewhere under the target
         i = rng.integers(0, 3)
-        obstacles.append(dict(x=pts[i][0] + rng.uniform(-0.3, 0.8),
-                              z=pts[i][1] - rng.uniform(1.0, 1.6),
-                              r=rng.uniform(0.15, 0.3), vx=0.0, vz=0.0))
-    # a bird crossing from the far end, low in the UAV's band: the UAV must climb over it
-    zc = rng.uniform(z0 - 1.3, z0 - 0.9)
-    obstacles.append(dict(x=pts[-1][0] + rng.uniform(1.0, 2.0), z=zc,
-                          r=rng.uniform(0.15, 0.25), vx=-rng.uniform(0.3, 0.5),
-                          vz=rng.uniform(-0.05, 0.05)))
-    text = TEMPLATE.format(k=k, seed=k, points=json.dumps(np.round(pts, 3).tolist()),
-                           obstacles="".join(OBSTACLE.format(**o) for o in obstacles))
+        if easy or rng.uniform() < 0.5:
+            obstacles.append(CIRCLE.format(x=pts[i][0] + rng.uniform(-0.3, 0.8),
+                                           z=pts[i][1] - rng.uniform(1.0, 1.6),
+                                           r=rng.uniform(0.15, 0.3), vx=0.0, vz=0.0))
+        else:  # a pole or a wall standing on the ground
+            h = rng.uniform(0.6, 1.3)
+            obstacles.append(BOX.format(x=pts[i][0] + rng.uniform(-0.3, 0.8), z=0.5 * h,
+                                        w=rng.uniform(0.15, 0.4), h=h))
+    if easy:  # a bird crossing from the far end, low in the UAV's band: the UAV climbs over it
+        zc = rng.uniform(pts[0][1] - 1.3, pts[0][1] - 0.9)
+    else:  # a bird crossing near the base's height halfway through
+        zc = region.best_position(0.5 * sum(region.time_span))[1] + rng.uniform(-0.9, 0.6)
+    obstacles.append(CIRCLE.format(x=max(p[0] for p in pts) + rng.uniform(1.0, 2.0), z=zc,
+                                   r=rng.uniform(0.15, 0.25), vx=-rng.uniform(0.3, 0.5),
+                                   vz=rng.uniform(-0.05, 0.05)))
+    text = TEMPLATE.format(k=k, seed=k, robot=robot, target=target, obstacles="".join(obstacles))
     sc = parse_scenario(text, f"random-{k}")
-    return sc, build_region(sc)
+    return sc, region
 
 
-def solvable_scenarios(n: int, rng: np.random.Generator, max_draws: int = 10_000):
+def solvable_scenarios(n: int, rng: np.random.Generator, folder: Path, easy: bool = False,
+                       max_draws: int = 10_000):
     """Draw until ``n`` scenarios have a witness path (see the module's docstring).
 
     Returns the list of (scenario, region) and a count of the rejected draws by reason.
@@ -98,7 +169,11 @@ def solvable_scenarios(n: int, rng: np.random.Generator, max_draws: int = 10_000
     for _ in range(max_draws):
         if len(accepted) == n:
             break
-        sc, region = random_scenario(len(accepted), rng)
+        try:
+            sc, region = random_scenario(len(accepted), rng, folder, easy)
+        except UavarmError:
+            rejected["the arm does not reach the target"] += 1
+            continue
         start = region.best_position(region.time_span[0])
         obstacles = sc.build_obstacles()
         settings = sc.planner_settings()
@@ -134,13 +209,30 @@ def run_one(sc, algorithm: str, iterations: int | None = None) -> dict:
         sp = plan_scenario(sc, algorithm=algorithm)
     except UavarmError as exc:
         return {"ok": False, "name": sc.name, "wall_s": time.perf_counter() - began,
-                "why": str(exc)[-160:]}
+                "why": str(exc)[-240:]}
     except Exception as exc:  # noqa: BLE001 (a planner that crashes fails this scenario)
         return {"ok": False, "name": sc.name, "wall_s": time.perf_counter() - began,
                 "why": f"crashed: {type(exc).__name__}: {str(exc)[-120:]}"}
     return {"ok": True, "name": sc.name, "wall_s": time.perf_counter() - began,
             "solve_s": sp.result.solve_time,
             "min_ttc_s": sp.result.min_ttc, "length_m": sp.result.length}
+
+
+#: Failure classes, each with the phrases of the planning errors that belong to it.
+FAILURE_CLASSES = (
+    ("empty region", ("empty region", "leaves nothing", "cannot be reached")),
+    ("invalid start", ("start",)),
+    ("no path found", ("no path found", "no exact solution")),
+    ("smoothing failed", ("smoothing", "flyable", "OSQP")),
+)
+
+
+def failure_class(why: str) -> str:
+    """The class of a planning failure, from its message."""
+    for label, phrases in FAILURE_CLASSES:
+        if any(p in why for p in phrases):
+            return label
+    return "other"
 
 
 def summary(rows: list[dict]) -> dict:
@@ -155,7 +247,8 @@ def summary(rows: list[dict]) -> dict:
         "median_solve_s": float(np.median(solve)),
         "min_ttc_s": float(min(r["min_ttc_s"] for r in ok)) if ok else None,
         "median_length_m": float(np.median([r["length_m"] for r in ok])) if ok else None,
-        "failures": [f"{r['name']}: {r['why']}" for r in rows if not r["ok"]][:5],
+        "failure_classes": dict(Counter(failure_class(r["why"]) for r in rows if not r["ok"])),
+        "failures": [f"{r['name']}: {r['why']}" for r in rows if not r["ok"]],
     }
 
 
@@ -168,10 +261,21 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--reference-iterations", type=int, default=0,
                     help="also run RRT* with this many iterations (0: no reference run)")
+    ap.add_argument("--easy", action="store_true",
+                    help="the earlier draws: default arm, polyline target, two static discs")
     args = ap.parse_args()
+    with TemporaryDirectory(prefix="uavarm-bench-") as folder:  # the drawn arms' URDFs
+        print(json.dumps(run(args, Path(folder)), indent=2, default=str))
+
+
+def run(args: argparse.Namespace, folder: Path) -> dict:
+    """Draw the scenarios, plan them with every planner and gather the figures."""
     rng = np.random.default_rng(args.seed)
-    scenarios, rejected = solvable_scenarios(args.scenarios, rng)
-    out = {"scenarios": args.scenarios, "seed": args.seed,
+    scenarios, rejected = solvable_scenarios(args.scenarios, rng, folder, args.easy)
+    arms = Counter("default" if sc.robot == "quadrotor_2link" else "drawn" for sc, _ in scenarios)
+    kinds = Counter(sc.target.kind for sc, _ in scenarios)
+    out = {"scenarios": args.scenarios, "seed": args.seed, "easy": args.easy,
+           "arms": dict(arms), "targets": dict(kinds),
            "drawn": args.scenarios + sum(rejected.values()), "rejected": rejected,
            "results": {}}
     base = [naive(sc, region) for sc, region in scenarios]
@@ -189,7 +293,7 @@ def main() -> None:
                                  scenarios))
             label = algorithm if iterations is None else f"{algorithm} ({iterations} iterations)"
             out["results"][label] = summary(rows)
-    print(json.dumps(out, indent=2, default=str))
+    return out
 
 
 if __name__ == "__main__":

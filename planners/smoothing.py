@@ -23,15 +23,13 @@ a convex QP solved with OSQP. The jerk term matters because the pitch rate follo
 the pitch acceleration the snap: without it the path leaves the start with a jerk that asks the
 rotors for more pitch moment than they have.
 
-The cost is normalised (divided by its largest diagonal entry, which grows as 1/h^6) before
-OSQP sees it. A feasible corridor converges in well under ``HARD_ITERATIONS``; when the QP does
-not converge there, the corridor is usually infeasible (the path passes closer to a border than
-the slack, or asks for more acceleration than the corridor allows), and OSQP's own verdict
-("maximum iterations reached") says nothing about where. So the same QP is solved again with
-every constraint but the start *elastic* (a slack per row at an exact-penalty cost,
-:func:`_solve_elastic`): it always has a solution, it equals the hard one when the corridor is
-feasible, and its largest slack names the constraint, the time and the amount by which the
-corridor pinches. Its knots are checked like any other.
+Each corridor row keeps ``slack`` from its border, or half the margin the linear path has
+there where that is less: the linear path itself then keeps every position row, so the corridor
+is never empty and only the vehicle's limits (the linear path's corners ask for unbounded
+acceleration) can make the QP infeasible. OSQP's verdict on an infeasible QP is mostly
+"maximum iterations reached", which says nothing about where; the same QP without the pitch,
+thrust and speed rows is then solved (:func:`_pinch`), and where its smoothest path asks most
+beyond a limit names the limit, the time and the amount.
 
 A spline of degree 7 through the knots (:meth:`BaseTrajectory.from_waypoints`) is then checked
 densely against the region, the obstacles, the time to collision and the vehicle limits; if it
@@ -359,6 +357,11 @@ def smooth_path(
     trust, limits, slack = settings.trust, settings.limit_fraction, settings.slack
     weight = settings.deviation_weight
     qp_time, problem, warm = 0.0, "", None
+    # a vehicle that starts at rest has, at its first instant, the time to collision of the
+    # start at rest: where that is below ttc_min, its first ttc_min seconds are held to it
+    # (counting down as hovering would; see _check)
+    rest = float(min_ttc(xz[0], np.zeros(2), uav_radius, obstacles, t[0])) if obstacles \
+        else math.inf
     for attempt in range(1, settings.attempts + 1):
         rows = _halfspaces(tk, lin, region, obstacles, uav_radius, slack, settings.near)
         qp = _problem(lin, rows, trust, h, vehicle, g, limits, weight, settings.jerk_weight)
@@ -371,7 +374,7 @@ def smooth_path(
             warm = x
             knots = np.column_stack([x[:n], x[n:]])
             report, problem, kind = _check(tk, knots, h, region, obstacles, uav_radius, ttc_min,
-                                           vehicle, settings.check_dt, g)
+                                           vehicle, settings.check_dt, g, rest)
             if not problem:
                 return SmoothingReport(**{**report, "attempts": attempt, "qp_seconds": qp_time})
         # adapt to what went wrong, then try again
@@ -383,14 +386,27 @@ def smooth_path(
         elif kind in ("region", "obstacle"):  # the spline left the corridor between knots
             slack = 2.0 * slack + 0.01
             trust *= settings.tighten
-        else:  # time to collision: let the path follow its own plan less tightly
-            weight *= 0.1
+        else:  # time to collision: keep closer to the plan, whose motions keep ttc_min
+            weight *= 10.0
+            trust *= settings.tighten
     raise SmoothingError(f"smoothing infeasible: {problem} (after {settings.attempts} QP "
                          f"attempts)", kind)
 
 
-def _check(tk, knots, h, region, obstacles, uav_radius, ttc_min, vehicle, check_dt, g):
-    """Spline through the knots and check it densely: (report fields, problem, kind)."""
+#: [-] share of the hovering start's time to collision that the first ttc_min seconds keep
+HOVER_TTC_SHARE = 0.95
+
+
+def _check(tk, knots, h, region, obstacles, uav_radius, ttc_min, vehicle, check_dt, g,
+           rest_ttc=math.inf):
+    """Spline through the knots and check it densely: (report fields, problem, kind).
+
+    The time to collision must be at least ``ttc_min``; during the first ``ttc_min`` seconds,
+    where the start at rest has less (``rest_ttc`` [s]), at least what hovering at the start
+    would keep (``HOVER_TTC_SHARE`` of ``rest_ttc`` minus the time since the start; the share
+    allows for the spline's millimetre overshoot as it leaves the two coinciding start knots): a
+    vehicle that starts at rest cannot take the plan's first velocity at once. The clearance
+    must be positive throughout."""
     v_end = (knots[-1] - knots[-2]) / h
     traj = BaseTrajectory.from_waypoints(tk, knots, vehicle, check=False, dt=check_dt,
                                          v_end=v_end, g=g)
@@ -402,9 +418,15 @@ def _check(tk, knots, h, region, obstacles, uav_radius, ttc_min, vehicle, check_
         clear = np.minimum(clear, obs.signed_distance(traj.t, traj.xz) - uav_radius)
     if obstacles:
         vel = np.column_stack([traj.xd, traj.zd])
-        worst_ttc = float(np.min(min_ttc(traj.xz, vel, uav_radius, obstacles, traj.t)))
+        ttc = min_ttc(traj.xz, vel, uav_radius, obstacles, traj.t)
+        since = traj.t - traj.t[0]
+        need = np.where(since < ttc_min,
+                        np.minimum(ttc_min, HOVER_TTC_SHARE * (rest_ttc - since)), ttc_min)
+        k_ttc = int(np.argmin(ttc - need))
+        worst_ttc = float(ttc.min())
+        short = ttc[k_ttc] < need[k_ttc]
     else:
-        worst_ttc = math.inf
+        k_ttc, worst_ttc, short = 0, math.inf, False
     min_clear = float(clear.min())
     report = dict(trajectory=traj, min_margin=float(margin), min_clearance=min_clear,
                   min_ttc=worst_ttc, max_pitch=float(np.max(np.abs(traj.pitch))),
@@ -422,7 +444,8 @@ def _check(tk, knots, h, region, obstacles, uav_radius, ttc_min, vehicle, check_
         k = int(np.argmin(clear))
         return report, (f"the trajectory touches an obstacle at t = {traj.t[k]:.2f} s (by "
                         f"{-100.0 * min_clear:.1f} cm)"), "obstacle"
-    if worst_ttc < ttc_min:
-        return report, (f"the trajectory's time to collision {worst_ttc:.2f} s is below "
-                        f"ttc_min {ttc_min} s"), "ttc"
+    if short:
+        return report, (f"the trajectory's time to collision is {ttc[k_ttc]:.2f} s at "
+                        f"t = {traj.t[k_ttc]:.2f} s, below {need[k_ttc]:.2f} s (ttc_min "
+                        f"{ttc_min} s)"), "ttc"
     return report, "", ""
