@@ -190,15 +190,26 @@ def test_ctrl_c_writes_a_checkpoint_that_resumes_exactly(small, tmp_path):
     assert np.array_equal(train(mdp, st, 2, resume=saved).q, full.q)
 
 
-def test_paper_settings_meet_the_papers_figures(default_task):
-    """The paper's learner (15,000 episodes, 0.1, 0.9) on the default scenario's target."""
+def test_paper_mode_starts_from_zero_and_differs_from_the_warm_start(default_task):
+    """The paper's learner as written (Q = 0, forward, constant rate and epsilon) on the default
+    scenario's target; the model-based warm start is ours and gives another run."""
     sc, robot, tgt, base, mdp = default_task
     assert mdp.branch_summary()["single_branch"]  # trackable on one IK branch
-    rep = train_tracking(robot, tgt, base, mdp.spec, LearnSettings(**paper_learning()), 0,
-                         mdp=mdp, dynamics=False)
-    assert rep.greedy.complete
-    assert rep.greedy.metrics.rmse_m <= 0.08 and rep.greedy.metrics.avg_reward >= 7.93
-    assert rep.greedy.discounted_return <= rep.dp.start_return + 1e-9
+    paper = LearnSettings(**paper_learning())
+    assert (paper.initial_q, paper.update_order, paper.learning_rate_schedule,
+            paper.epsilon_schedule) == ("zero", "forward", "constant", "constant")
+    assert LearnSettings.from_spec(sc.learning).initial_q == "zero"  # ours too, by default
+    zero = train_tracking(robot, tgt, base, mdp.spec, paper, 0, mdp=mdp, dynamics=False)
+    warm = train_tracking(robot, tgt, base, mdp.spec, replace(paper, initial_q="lookahead"), 0,
+                          mdp=mdp, dynamics=False)
+    assert not np.array_equal(zero.train.q, warm.train.q)
+    assert zero.figures()["initial_q"] == "zero" and warm.figures()["initial_q"] == "lookahead"
+    for rep in (zero, warm):
+        assert rep.greedy.discounted_return <= rep.dp.start_return + 1e-9
+    # the warm start's greedy policy is the optimum's from the start; the zero start's is not
+    # there after 15,000 episodes of the paper's learner
+    assert warm.return_gap_pct < 0.01 and warm.greedy.metrics.rmse_m <= 0.08
+    assert zero.return_gap_pct > 5.0
 
 
 def test_our_settings_come_within_5_percent_of_the_optimum(default_task):

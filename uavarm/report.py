@@ -29,6 +29,9 @@ from uavarm.artifacts import check_output_dir, dumps, plan_figures, staged_dir
 from uavarm.errors import UavarmError
 from uavarm.scenario import Scenario
 
+#: How the report names each initial Q of the learner.
+INITIAL_Q_NAMES = {"zero": "zero", "lookahead": "model-based warm start (look-ahead)"}
+
 PAPER = {"episodes": 15000, "learning_rate": 0.1, "discount": 0.9, "rmse_m": 0.08,
          "accuracy_pct": 92.0, "avg_reward": 7.93}
 
@@ -196,14 +199,15 @@ def _stage_train(w: _Writer, ctx: dict, opts: ReportOptions) -> None:
            for k in range(n)])
     rows = []
     for name, x in (("ours", f), ("paper's settings", fp)):
-        rows.append([name, x["episodes"], x["rmse_m"], x["accuracy_pct"], x["avg_reward"],
-                     x["return_gap_pct"], x["train_seconds"], x["updates_per_second"] / 1e6])
-    rows.append(["DP optimum", "—", f["dp_rmse_m"], f["dp_accuracy_pct"], f["dp_avg_reward"],
-                 0.0, f["mdp"]["dp_seconds"], None])
-    rows.append(["paper", PAPER["episodes"], PAPER["rmse_m"], PAPER["accuracy_pct"],
-                 PAPER["avg_reward"], None, None, None])
-    w.text(_table(["run", "episodes", "RMSE [m]", "accuracy [%]", "avg reward", "gap to DP [%]",
-                   "train [s]", "M updates/s"], rows))
+        rows.append([name, INITIAL_Q_NAMES[x["initial_q"]], x["episodes"], x["rmse_m"],
+                     x["accuracy_pct"], x["avg_reward"], x["gap_to_dp_pct"], x["train_seconds"],
+                     x["updates_per_second"] / 1e6])
+    rows.append(["DP optimum", "—", "—", f["dp_rmse_m"], f["dp_accuracy_pct"],
+                 f["dp_avg_reward"], 0.0, f["mdp"]["dp_seconds"], None])
+    rows.append(["paper", "not stated", PAPER["episodes"], PAPER["rmse_m"],
+                 PAPER["accuracy_pct"], PAPER["avg_reward"], None, None, None])
+    w.text(_table(["run", "initial Q", "episodes", "RMSE [m]", "accuracy [%]", "avg reward",
+                   "gap to DP [%]", "train [s]", "M updates/s"], rows))
 
 
 def _stage_table1(w: _Writer, ctx: dict, opts: ReportOptions) -> None:

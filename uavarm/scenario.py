@@ -156,9 +156,9 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "update_order": Key("str", "backward", "forward: update at each step (the paper); "
                             "backward: replay each episode from its end",
                             choices=("forward", "backward")),
-        "initial_q": Key("str", "lookahead", "Q before learning: zero, or the model's one-step "
-                         "look-ahead (the arrival reward held for the remaining steps)",
-                         choices=("zero", "lookahead")),
+        "initial_q": Key("str", "zero", "Q before learning: zero (the paper's start), or "
+                         "lookahead, a model-based warm start of ours (the arrival reward held "
+                         "for the remaining steps)", choices=("zero", "lookahead")),
         "rollout_substeps": Key("int", 20, "integration steps per control period when the "
                                 "torques are run through the dynamics", minimum=1),
         "tracking_frequency": Key("float", 5.0, "natural frequency of the computed-torque "

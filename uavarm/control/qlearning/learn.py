@@ -15,15 +15,15 @@ update order           forward (at each step)     backward: each episode is repl
                                                   end, so one episode carries the rewards back
                                                   along its whole path.
 exploration            epsilon 0.1, constant      epsilon 0.5 -> 0.01, exponential decay.
-initial Q              look-ahead                 look-ahead
+initial Q              zero                       zero
 =====================  =========================  ============================================
 
-"look-ahead" is the model-based start (our reading of the paper's "model-based Q-learning",
-whose initial Q it does not state): each Q(k, s, a) starts at the reward of its arrival state
-held for the rest of the episode (:func:`initial_q`). With ``initial_q = "zero"`` instead, our
-learner still comes within 5 % of the optimum, while the paper-mode learner does not (it
-favours the actions it has visited most; measured in the closing figures of the issue).
-The paper does not give its exploration rate; 0.1 is our reading of "epsilon-greedy".
+The paper states no initial Q, so both modes start from zero. ``initial_q = "lookahead"`` is a
+model-based warm start of ours, not part of the paper's algorithm: each Q(k, s, a) starts at the
+reward of its arrival state held for the rest of the episode (:func:`initial_q`). On the
+default scenario that start's greedy policy is already the DP optimum's, so a run from it shows
+little learning; it is there for tasks where a zero start is too slow, and a scenario must ask
+for it. The paper does not give its exploration rate; 0.1 is our reading of "epsilon-greedy".
 
 Randomness: one ``numpy.random.Generator`` (PCG64) seeded by ``seed`` draws one uniform per
 step of every episode; its state is saved in checkpoints.
@@ -139,12 +139,13 @@ def _num(v: Any) -> bool:
 def paper_learning(episodes: int = 15000) -> dict[str, Any]:
     """The paper's learning settings as ``LearnSettings`` keyword arguments.
 
-    15,000 episodes, learning rate 0.1, discount 0.9, constant learning rate, forward updates;
-    epsilon 0.1 constant (the paper does not state it).
+    The algorithm as the paper writes it: 15,000 episodes, learning rate 0.1, discount 0.9,
+    constant learning rate, forward updates (at each step), Q starting at zero (the paper states
+    no other start); epsilon 0.1 constant (the paper does not state it).
     """
     return dict(episodes=episodes, learning_rate=0.1, discount=0.9, epsilon_start=0.1,
                 epsilon_end=0.1, epsilon_schedule="constant", learning_rate_schedule="constant",
-                update_order="forward", initial_q="lookahead")
+                update_order="forward", initial_q="zero")
 
 
 # ---------------------------------------------------------------------- state and result
@@ -236,8 +237,9 @@ def initial_state(mdp: ArmMdp, settings: LearnSettings, seed: int) -> TrainState
 def initial_q(mdp: ArmMdp, settings: LearnSettings) -> NDArray[np.float64]:
     """The Q-table before learning (K, S, A).
 
-    ``zero``: all 0. ``lookahead``: the model's one-step look-ahead, the reward of the arrival state
-    as if it were collected for the rest of the episode,
+    ``zero``: all 0 (the paper's start). ``lookahead``: a model-based warm start, the one-step
+    look-ahead of the model: the reward of the arrival state as if it were collected for the
+    rest of the episode,
     ``r(k+1, s') (1 - gamma^(K-k)) / (1 - gamma)`` (``r (K - k)`` for gamma = 1). Masked
     actions hold -inf in both (they are never taken nor updated).
     """

@@ -80,6 +80,8 @@ class TrainingReport:
             "dp_accuracy_pct": d.metrics.accuracy_pct,
             "dp_avg_reward": d.metrics.avg_reward,
             "return_gap_pct": self.return_gap_pct,
+            "gap_to_dp_pct": self.return_gap_pct,
+            "initial_q": st.settings.initial_q,
             "dynamics": {r.mode: r.summary() for r in self.dynamics},
             "mdp": {"bins": m.spec.bins, "action_step": m.spec.action_step,
                     "reward_shape": m.spec.reward_shape, "reward_scale_m": m.spec.reward_scale,
