@@ -14,6 +14,7 @@ import pytest
 from planners.trajectory import BaseTrajectory, VehicleLimits
 from uavarm import targets
 from uavarm.control.qlearning import (
+    LearningCurve,
     LearnSettings,
     MdpSpec,
     TrainingInterrupted,
@@ -161,6 +162,9 @@ def test_resume_equals_uninterrupted(small, tmp_path, order):
     assert np.array_equal(rest.q, full.q) and np.array_equal(rest.state.visits, full.state.visits)
     assert np.array_equal(rest.state.episode_reward, full.state.episode_reward)
     assert rest.state.rng_state == full.state.rng_state
+    for f in LearningCurve.FIELDS:  # the learning curve too, split or not
+        np.testing.assert_array_equal(getattr(rest.state.curve, f),
+                                      getattr(full.state.curve, f))
     # checkpointing every 250 episodes (other chunk boundaries) changes nothing either
     written = []
     every = train(mdp, st, 5, checkpoint_every=250, on_checkpoint=written.append)
@@ -221,6 +225,44 @@ def test_our_settings_come_within_5_percent_of_the_optimum(default_task):
         assert rep.greedy.discounted_return <= rep.dp.start_return + 1e-9
 
 
+def test_greedy_curve_reaches_the_dp_optimum_and_matches_the_final_rollout(small):
+    _, _, _, mdp = small
+    dp = solve_dp(mdp, 0.9)
+    st = LearnSettings(episodes=1010, eval_every=40, learning_rate=1.0,
+                       learning_rate_schedule="constant", epsilon_start=1.0)
+    res = train(mdp, st, 3)
+    c = res.state.curve
+    assert c.episode.tolist() == list(range(0, 1001, 40)) + [1010]  # and the last episode
+    # the first point is the greedy policy of Q = 0: lowest index everywhere, not the optimum
+    first = rollout_q(mdp, np.where(mdp.mask, 0.0, -np.inf), 0.9)
+    assert c.greedy_return[0] == pytest.approx(first.discounted_return, rel=1e-12)
+    assert c.gap_pct(dp.start_return)[0] > 10.0
+    # the last point is the final greedy rollout, at the DP optimum
+    last = rollout_q(mdp, res.q, 0.9)
+    assert c.greedy_return[-1] == pytest.approx(last.discounted_return, rel=1e-12)
+    assert c.greedy_rmse_m[-1] == pytest.approx(last.metrics.rmse_m, rel=1e-12)
+    assert c.greedy_return[-1] == pytest.approx(dp.start_return, rel=1e-9)
+    assert np.all(c.greedy_return <= dp.start_return + 1e-9)
+    n1 = c.episodes_within(1.0, dp.start_return)
+    assert n1 is not None and 0 < n1 <= 1010 and n1 % 40 == 0
+    assert np.all(c.gap_pct(dp.start_return)[c.episode >= n1] <= 1.0 + 1e-9)
+    assert c.episodes_within(5.0, dp.start_return) <= n1
+    # exploring episodes score below the greedy policy at the end (epsilon > 0)
+    assert np.isnan(c.behaviour_reward[0]) and c.behaviour_reward[-1] <= c.greedy_avg_reward[-1]
+    # the same seed gives the same curve
+    again = train(mdp, st, 3).state.curve
+    assert all(np.array_equal(getattr(again, f), getattr(c, f), equal_nan=True)
+               for f in LearningCurve.FIELDS)
+
+
+def test_a_curve_that_never_gets_there_says_so(small):
+    _, _, _, mdp = small
+    dp = solve_dp(mdp, 0.9)
+    res = train(mdp, LearnSettings(**paper_learning(50)), 0)
+    c = res.state.curve
+    assert len(c) == 51 and c.episodes_within(1.0, dp.start_return) is None
+
+
 def test_tracked_dynamics_follow_the_grid(small):
     robot, _, base, mdp = small
     from uavarm.control.qlearning import evaluate
@@ -244,6 +286,10 @@ def test_tracked_dynamics_follow_the_grid(small):
     (dict(discount=1.01), r"discount must be in \[0, 1\]"),
     (dict(epsilon_start=0.0), "exponential epsilon schedule needs"),
     (dict(update_order="sideways"), "update_order 'sideways' is not one of"),
+    (dict(initial_q="warm"), "initial_q 'warm' is not one of zero, lookahead"),
+    (dict(eval_every=0), r"eval_every must be an integer > 0"),
+    (dict(eval_every=-3), r"eval_every must be an integer > 0"),
+    (dict(eval_every=2.5), r"eval_every must be an integer > 0"),
 ])
 def test_bad_settings(kw, pattern):
     with pytest.raises(LearningError, match=pattern):

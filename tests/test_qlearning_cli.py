@@ -24,7 +24,8 @@ bins = 15
 rollout_substeps = 5
 """
 KEYS = ("episodes", "train_seconds", "updates_per_second", "rmse_m", "ade_m", "accuracy_pct",
-        "avg_reward", "dp_rmse_m", "dp_avg_reward")
+        "avg_reward", "dp_rmse_m", "dp_avg_reward", "initial_q", "gap_to_dp_pct",
+        "episodes_to_1pct")
 
 
 @pytest.fixture()
@@ -55,6 +56,18 @@ def test_train_writes_outputs_and_json(task, capsys):
     assert all(k in fig for k in KEYS) and fig["episodes"] == 300
     assert fig["return_gap_pct"] >= -1e-9 and fig["dp_return"] >= fig["return"] - 1e-9
     assert set(fig["dynamics"]) == {"open_loop", "tracked"}
+    assert fig["initial_q"] == "zero" and fig["gap_to_dp_pct"] == fig["return_gap_pct"]
+    n1 = fig["episodes_to_1pct"]
+    assert n1 is None or (isinstance(n1, int) and 0 <= n1 <= 300)
+    curve = fig["learning_curve"]
+    assert fig["eval_every"] == 3 and curve["episode"] == list(range(0, 301, 3))
+    assert curve["greedy_return"][-1] == pytest.approx(fig["return"])
+    # a run that cannot get within 1 % says null
+    code, out, _ = run(capsys, "train", sc, "--base", csv, "--out", str(tmp / "p"), "--json",
+                       "--paper", "--episodes", "2", "--eval-every", "1")
+    short = json.loads(out)
+    assert code == 0 and short["episodes_to_1pct"] is None and short["gap_to_dp_pct"] > 1.0
+    assert short["learning_curve"]["episode"] == [0, 1, 2]
     rows = (tmp / "o" / "rollout.csv").read_text().splitlines()
     assert rows[0] == "t,q_shoulder,q_elbow,tau_shoulder,tau_elbow,ee_x,ee_z,target_x,target_z"
     assert len(rows) == 1 + 21
@@ -85,12 +98,16 @@ def test_resume_through_files_equals_one_run(task, capsys):
 
 
 @pytest.mark.parametrize("flags, pattern", [
-    (("--episodes", "0"), "episodes must be an integer > 0"),
+    (("--episodes", "0"), r"--episodes: must be an integer in \[1, "),
     (("--learning-rate", "1.5"), r"learning rate must be in \(0, 1\]"),
     (("--learning-rate", "0"), r"learning rate must be in \(0, 1\]"),
     (("--discount", "1.2"), r"discount must be in \[0, 1\]"),
     (("--bins", "1"), "bins must be an integer >= 2"),
     (("--resume",), "no such checkpoint"),
+    (("--eval-every", "0"), r"--eval-every: must be an integer in \[1, "),
+    (("--eval-every", "-4"), r"--eval-every: must be an integer in \[1, "),
+    (("--eval-every", "2.5"), r"--eval-every: '2.5' is not an integer"),
+    (("--initial-q", "warm"), r"--initial-q: invalid choice: 'warm'"),
 ])
 def test_bad_input_exits_2_with_one_line(task, capsys, flags, pattern):
     import re

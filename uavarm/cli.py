@@ -295,7 +295,7 @@ def _learn_settings(args: argparse.Namespace, spec):
 
     kw = paper_learning(spec.episodes) if args.paper else {}
     kw.update(episodes=args.episodes, learning_rate=args.learning_rate, discount=args.discount,
-              initial_q=args.initial_q)
+              initial_q=args.initial_q, eval_every=args.eval_every)
     return LearnSettings.from_spec(spec, **kw)
 
 
@@ -359,6 +359,12 @@ def cmd_train(args: argparse.Namespace) -> int:
               f"{f['return']:.3f}")
         print(f"  DP optimum: RMSE {f['dp_rmse_m']:.4f} m, avg reward {f['dp_avg_reward']:.3f}, "
               f"return {f['dp_return']:.3f}; learner gap {f['return_gap_pct']:.2f} %")
+        within = {p: f[f"episodes_to_{p}pct"] for p in (5, 1)}
+        print(f"  initial Q {f['initial_q']}; greedy policy within 5 % / 1 % of the DP return "
+              f"from episode "
+              + " / ".join(str(v) if v is not None else f"- (not within {f['episodes']})"
+                           for v in within.values())
+              + f" (evaluated every {f['eval_every']} episodes)")
         for mode_name, d in f["dynamics"].items():
             print(f"  dynamics ({mode_name}): RMSE {d['rmse_m']:.4f} m, avg reward "
                   f"{d['avg_reward']:.3f}, max |tau| "
@@ -673,7 +679,12 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--seed", type=_seed, metavar="S", help="exploration seed (default: the "
                     "scenario's)")
     tr.add_argument("--bins", type=int, metavar="B", help="angle bins per joint (>= 2)")
-    tr.add_argument("--initial-q", choices=("zero", "lookahead"), help="Q before learning")
+    tr.add_argument("--initial-q", choices=("zero", "lookahead"),
+                    help="Q before learning: zero (default, the paper's) or lookahead (a "
+                         "model-based warm start)")
+    tr.add_argument("--eval-every", type=_episodes, metavar="N",
+                    help="evaluate the greedy policy every N episodes (default: the scenario's "
+                         "eval_every, else episodes / 100)")
     tr.add_argument("--paper", action="store_true",
                     help="the paper's learner: constant learning rate 0.1, forward updates, "
                          "epsilon 0.1 (flags above still apply)")

@@ -151,24 +151,50 @@ def tracking_figure(report, robot) -> Figure:
     return fig
 
 
-def learning_figure(curves: dict, dp_reward: float, paper_reward: float | None = None) -> Figure:
-    """Mean step reward per training episode (behaviour, exploration included; a running mean
-    over 1 % of the episodes) for each run in ``curves`` (name -> rewards), the DP optimum's
-    average reward as a line, and the paper's figure."""
-    fig, ax = plt.subplots(figsize=(8.0, 3.8))
-    for name, r in curves.items():
-        r = np.asarray(r, dtype=float)
-        w = max(1, r.size // 100)
-        smooth = np.convolve(r, np.ones(w) / w, mode="valid")
-        ax.plot(np.arange(smooth.size) + w, smooth, lw=1.2, label=name)
-    ax.axhline(dp_reward, color="k", ls="--", lw=1, label=f"DP optimum ({dp_reward:.2f})")
-    if paper_reward is not None:
-        ax.axhline(paper_reward, color="tab:red", ls=":", lw=1,
-                   label=f"paper ({paper_reward:.2f})")
-    ax.set_xlabel("episode")
-    ax.set_ylabel("mean step reward (max 10)")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+def learning_figure(bands, paper_reward: float | None = None,
+                    paper_rmse_m: float | None = None) -> Figure:
+    """Learning curves of the greedy policy, evaluated without exploration, for each
+    :class:`~uavarm.control.qlearning.learn.CurveBand` in ``bands`` (one colour each): the gap
+    of its return to the DP optimum's [%]; its mean step reward beside the exploring training
+    episodes' (dashed); its RMSE [m]. Lines are the median over the seeds, bands their range;
+    the DP optimum and the paper's figures are horizontal lines."""
+    fig, axes = plt.subplots(1, 3, figsize=(13.0, 3.9))
+    ax_gap, ax_rew, ax_rmse = axes
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for i, b in enumerate(bands):
+        c = colours[i % len(colours)]
+        x = b.episode
+        label = f"{b.label} ({b.seeds} seed{'s' if b.seeds > 1 else ''})"
+        for ax, y in ((ax_gap, np.maximum(b.gap_pct, 1e-3)), (ax_rew, b.greedy_avg_reward),
+                      (ax_rmse, b.greedy_rmse_m)):
+            ax.fill_between(x, y.min(axis=0), y.max(axis=0), color=c, alpha=0.2, lw=0)
+            ax.plot(x, np.median(y, axis=0), color=c, lw=1.4,
+                    label=label + ": greedy" if ax is ax_rew else label)
+        beh = b.behaviour_reward
+        ok = np.isfinite(beh[0])
+        ax_rew.fill_between(x[ok], beh[:, ok].min(axis=0), beh[:, ok].max(axis=0), color=c,
+                            alpha=0.1, lw=0)
+        ax_rew.plot(x[ok], np.median(beh[:, ok], axis=0), color=c, lw=1.0, ls="--",
+                    label=label + ": exploring")
+        if i == 0:
+            ax_rew.axhline(b.dp_avg_reward, color="k", ls="-.", lw=1,
+                           label=f"DP optimum ({b.dp_avg_reward:.2f})")
+            ax_rmse.axhline(b.dp_rmse_m, color="k", ls="-.", lw=1,
+                            label=f"DP optimum ({b.dp_rmse_m:.4f} m)")
+    for ax, v, unit in ((ax_rew, paper_reward, ""), (ax_rmse, paper_rmse_m, " m")):
+        if v is not None:
+            ax.axhline(v, color="tab:red", ls=":", lw=1, label=f"paper ({v:g}{unit})")
+    for pct in (1.0, 5.0):
+        ax_gap.axhline(pct, color="0.4", ls=":", lw=0.8)
+    ax_gap.set_yscale("log")
+    ax_rmse.set_yscale("log")
+    ax_gap.set_ylabel("greedy return below the DP optimum [%]")
+    ax_rew.set_ylabel("mean step reward (max 10)")
+    ax_rmse.set_ylabel("greedy RMSE [m]")
+    for ax in axes:
+        ax.set_xlabel("episode")
+        ax.grid(alpha=0.3, which="both")
+        ax.legend(fontsize=7)
     fig.tight_layout()
     return fig
 

@@ -162,6 +162,7 @@ def _stage_plan(w: _Writer, ctx: dict, opts: ReportOptions) -> None:
 def _stage_train(w: _Writer, ctx: dict, opts: ReportOptions) -> None:
     from uavarm import plots
     from uavarm.control.qlearning import LearnSettings, MdpSpec, paper_learning, train_tracking
+    from uavarm.control.qlearning.learn import CurveBand
 
     sc, sp = w.scenario, ctx["plan"]
     robot = sc.load_robot()
@@ -187,16 +188,16 @@ def _stage_train(w: _Writer, ctx: dict, opts: ReportOptions) -> None:
                        "target_x_m", "target_z_m"],
           np.column_stack([g.t, g.q, np.vstack([g.tau, np.full((1, n), np.nan)]), g.ee,
                            g.target]))
-    curves = {"ours": rep.train.state.episode_reward,
-              "paper's settings": rep_paper.train.state.episode_reward}
-    w.figure(plots.learning_figure(curves, f["dp_avg_reward"], PAPER["avg_reward"]), "learning",
-             "Learning curves: the mean step reward of each training episode (exploration "
-             "included), with our settings and the paper's, beside the DP optimum's average "
-             "reward and the paper's 7.93.", f"uavarm train {w.spec} [--paper]")
-    n = max(len(c) for c in curves.values())
-    w.csv("learning", ["episode", "reward_ours", "reward_paper"],
-          [[k + 1] + [float(c[k]) if k < len(c) else "" for c in curves.values()]
-           for k in range(n)])
+    bands = [CurveBand.stack(name, r.train.state.settings.initial_q, [r.train.state.curve],
+                             r.dp.start_return, f["dp_avg_reward"], f["dp_rmse_m"])
+             for name, r in (("ours", rep), ("paper's algorithm", rep_paper))]
+    w.figure(plots.learning_figure(bands, PAPER["avg_reward"], PAPER["rmse_m"]), "learning",
+             f"Learning curves of the greedy policy, evaluated without exploration every "
+             f"{ours.eval_interval} episodes (seed {sc.seed}, both from Q = 0): its return's gap "
+             f"to the DP optimum, its mean step reward beside that of the exploring training "
+             f"episodes (dashed), and its RMSE; the DP optimum and the paper's 7.93 and 0.08 m "
+             f"as lines.", f"uavarm train {w.spec} [--paper]")
+    _curve_csv(w, "learning", bands)
     rows = []
     for name, x in (("ours", f), ("paper's settings", fp)):
         rows.append([name, INITIAL_Q_NAMES[x["initial_q"]], x["episodes"], x["rmse_m"],
@@ -208,6 +209,19 @@ def _stage_train(w: _Writer, ctx: dict, opts: ReportOptions) -> None:
                  PAPER["accuracy_pct"], PAPER["avg_reward"], None, None, None])
     w.text(_table(["run", "initial Q", "episodes", "RMSE [m]", "accuracy [%]", "avg reward",
                    "gap to DP [%]", "train [s]", "M updates/s"], rows))
+
+
+def _curve_csv(w: _Writer, name: str, bands) -> None:
+    """The data of a learning figure, one row per learner, seed and evaluation point."""
+    rows = []
+    for b in bands:
+        for i in range(b.seeds):
+            for j, e in enumerate(b.episode):
+                rows.append([b.label, b.initial_q, i, int(e), float(b.gap_pct[i, j]),
+                             float(b.greedy_avg_reward[i, j]), float(b.greedy_rmse_m[i, j]),
+                             float(b.behaviour_reward[i, j])])
+    w.csv(name, ["learner", "initial_q", "seed_index", "episode", "greedy_gap_to_dp_pct",
+                 "greedy_avg_reward", "greedy_rmse_m", "exploring_avg_reward"], rows)
 
 
 def _stage_table1(w: _Writer, ctx: dict, opts: ReportOptions) -> None:

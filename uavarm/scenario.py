@@ -159,6 +159,9 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "initial_q": Key("str", "zero", "Q before learning: zero (the paper's start), or "
                          "lookahead, a model-based warm start of ours (the arrival reward held "
                          "for the remaining steps)", choices=("zero", "lookahead")),
+        "eval_every": Key("int", None, "episodes between two evaluations of the greedy policy "
+                          "without exploration (the learning curve); default: episodes / 100, "
+                          "rounded up", "episodes", minimum=1),
         "rollout_substeps": Key("int", 20, "integration steps per control period when the "
                                 "torques are run through the dynamics", minimum=1),
         "tracking_frequency": Key("float", 5.0, "natural frequency of the computed-torque "
@@ -304,6 +307,7 @@ class LearningSpec:
     learning_rate_schedule: str = SCHEMA["learning"]["learning_rate_schedule"].default
     update_order: str = SCHEMA["learning"]["update_order"].default
     initial_q: str = SCHEMA["learning"]["initial_q"].default
+    eval_every: int | None = SCHEMA["learning"]["eval_every"].default  # [episodes]
     rollout_substeps: int = SCHEMA["learning"]["rollout_substeps"].default
     tracking_frequency: float = SCHEMA["learning"]["tracking_frequency"].default  # [Hz]
     memory_budget_gib: float = SCHEMA["learning"]["memory_budget_gib"].default  # [GiB]

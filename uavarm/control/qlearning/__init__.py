@@ -13,6 +13,7 @@ or a flight log: the learner only sees a :class:`~planners.trajectory.BaseTrajec
 """
 
 from uavarm.control.qlearning.learn import (
+    LearningCurve,
     LearnSettings,
     TrainingInterrupted,
     TrainResult,
@@ -35,6 +36,7 @@ from uavarm.control.qlearning.mdp import (
 from uavarm.control.qlearning.rollout import (
     DynamicRollout,
     GridRollout,
+    path_figures,
     rollout_policy,
     rollout_q,
     simulate_torques,
@@ -42,9 +44,10 @@ from uavarm.control.qlearning.rollout import (
 from uavarm.control.qlearning.run import TrainingReport, evaluate, train_tracking
 
 __all__ = [
-    "ArmMdp", "DpSolution", "DynamicRollout", "GridRollout", "LearnSettings", "MdpSpec",
+    "ArmMdp", "DpSolution", "DynamicRollout", "GridRollout", "LearnSettings", "LearningCurve",
+    "MdpSpec",
     "TrainResult", "TrainState", "TrainingInterrupted", "TrainingReport", "build_mdp",
     "check_resumable", "evaluate", "greedy_policy", "initial_q", "initial_state",
-    "paper_learning", "rollout_policy", "rollout_q", "simulate_torques", "solve_dp",
+    "paper_learning", "path_figures", "rollout_policy", "rollout_q", "simulate_torques", "solve_dp",
     "torque_coefficients", "train", "train_tracking",
 ]

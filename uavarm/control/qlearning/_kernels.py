@@ -165,6 +165,33 @@ def run_episodes(Q, visits, allowed, reward, offsets, start, alpha, harmonic, ga
     return updates
 
 
+@njit(cache=True, nogil=True)
+def greedy_path(Q, allowed, offsets, start, states):
+    """Follow the greedy policy of Q from ``start`` without exploration (lowest index among
+    ties, as :func:`run_episodes`' greedy step) until the horizon or a dead end.
+
+    ``states`` : int64 (K + 1,), out: the states visited, from k = 0. Returns how many (K + 1
+    when the path is complete). K row scans: about the cost of one episode.
+    """
+    K = Q.shape[0]
+    W = allowed.shape[2]
+    s = start
+    states[0] = s
+    n = 1
+    for k in range(K):
+        any_ok = False
+        for i in range(W):
+            if allowed[k, s, i] != 0:
+                any_ok = True
+        if not any_ok:
+            break
+        a, _, _ = _scan(Q, k, s)
+        s = s + offsets[a]
+        states[n] = s
+        n += 1
+    return n
+
+
 def word_type(n_actions: int) -> tuple[type, int]:
     """(numpy word type, words) of the bit sets of ``n_actions`` actions."""
     if n_actions <= 16:
@@ -187,7 +214,8 @@ _WARM = {"seconds": None}
 
 
 def warmup() -> float:
-    """Compile (or load from numba's cache) :func:`run_episodes` on a tiny MDP.
+    """Compile (or load from numba's cache) :func:`run_episodes` and :func:`greedy_path` on a
+    tiny MDP.
 
     Returns the seconds the first call took (0.0 on later calls), so that compile time stays
     out of measured training times.
@@ -215,5 +243,6 @@ def warmup() -> float:
             for harmonic in (False, True):
                 run_episodes(Q, visits, allowed, reward, offsets, 0, 0.5, harmonic, 0.9, eps,
                              u, backward, out)
+        greedy_path(Q, allowed, offsets, 0, np.empty(K + 1, np.int64))
     _WARM["seconds"] = time.perf_counter() - t0
     return _WARM["seconds"]

@@ -2,8 +2,10 @@
 
 Every file is written atomically (a temporary file in the destination folder, then
 ``os.replace``), so a reader, or a crash, sees the old file or the new one, never half of one.
-A checkpoint is an ``.npz`` with the arrays ``q``, ``visits``, ``episode_reward`` and ``meta``
-(a JSON string: format, version, episode, seed, settings, MDP fingerprint, generator state).
+A checkpoint is an ``.npz`` with the arrays ``q``, ``visits``, ``episode_reward``, the learning
+curve (``curve_<field>`` for each field of
+:class:`~uavarm.control.qlearning.learn.LearningCurve`) and ``meta`` (a JSON string: format,
+version, episode, seed, settings, MDP fingerprint, generator state).
 """
 
 from __future__ import annotations
@@ -17,11 +19,11 @@ from typing import Any
 import numpy as np
 
 from uavarm._io import atomic_open, write_text_atomic
-from uavarm.control.qlearning.learn import LearnSettings, TrainState
+from uavarm.control.qlearning.learn import LearningCurve, LearnSettings, TrainState
 from uavarm.errors import CheckpointError, LearningError
 
 FORMAT = "uavarm-qlearning-checkpoint"
-VERSION = 1
+VERSION = 2  # 2: the learning curve
 
 
 def write_npz_atomic(path: str | os.PathLike[str], **arrays: Any) -> Path:
@@ -40,8 +42,9 @@ def write_npz_atomic(path: str | os.PathLike[str], **arrays: Any) -> Path:
 def save_checkpoint(path: str | os.PathLike[str], state: TrainState) -> Path:
     """Write a :class:`TrainState` atomically."""
     meta = {"format": FORMAT, "version": VERSION, **state.meta()}
+    curve = {f"curve_{f}": getattr(state.curve, f) for f in LearningCurve.FIELDS}
     return write_npz_atomic(path, q=state.q, visits=state.visits,
-                            episode_reward=state.episode_reward,
+                            episode_reward=state.episode_reward, **curve,
                             meta=np.array(json.dumps(meta, sort_keys=True)))
 
 
@@ -67,6 +70,8 @@ def load_checkpoint(path: str | os.PathLike[str]) -> TrainState:
                                       f"{', '.join(sorted(missing))})")
             q, visits, history = z["q"], z["visits"], z["episode_reward"]
             meta = json.loads(str(z["meta"]))
+            curve = [z[f"curve_{f}"] if f"curve_{f}" in names else None
+                     for f in LearningCurve.FIELDS]
     except CheckpointError:
         raise
     except (OSError, ValueError, zipfile.BadZipFile, EOFError, KeyError) as exc:
@@ -79,12 +84,17 @@ def load_checkpoint(path: str | os.PathLike[str]) -> TrainState:
     try:
         settings = LearnSettings(**meta["settings"])
         episode = int(meta["episode"])
+        if any(c is None for c in curve) or len({c.shape for c in curve}) != 1:
+            raise ValueError("no learning curve, or its arrays differ in length")
+        lc = LearningCurve(np.asarray(curve[0], dtype=np.int64),
+                           *(np.asarray(c, dtype=float) for c in curve[1:]))
         # asarray: the loaded arrays are already fresh, a copy would double a large table
         state = TrainState(q=np.asarray(q, dtype=float),
                            visits=np.asarray(visits, dtype=np.uint16),
                            episode=episode, episode_reward=np.array(history, dtype=float),
                            rng_state=meta["rng_state"], settings=settings,
-                           seed=int(meta["seed"]), fingerprint=str(meta["fingerprint"]))
+                           seed=int(meta["seed"]), fingerprint=str(meta["fingerprint"]),
+                           curve=lc)
     except (KeyError, TypeError, ValueError, LearningError) as exc:
         raise CheckpointError(f"{p}: corrupt checkpoint metadata ({exc})") from None
     if (q.ndim != 3 or visits.shape != q.shape or history.shape != (episode,)

@@ -46,6 +46,7 @@ from numpy.typing import NDArray
 
 from uavarm.control.qlearning import _kernels
 from uavarm.control.qlearning.mdp import ArmMdp, check_budget, policy_dtype
+from uavarm.control.qlearning.rollout import path_figures
 from uavarm.errors import LearningError
 from uavarm.scenario import SCHEMA, LearningSpec
 
@@ -79,6 +80,7 @@ class LearnSettings:
     learning_rate_schedule: str = _D["learning_rate_schedule"].default  # constant | harmonic
     update_order: str = _D["update_order"].default  # forward | backward
     initial_q: str = _D["initial_q"].default  # zero | lookahead
+    eval_every: int | None = _D["eval_every"].default  # [episodes] None: about 100 points a run
 
     def __post_init__(self) -> None:
         e = self.episodes
@@ -108,6 +110,15 @@ class LearnSettings:
         if self.update_order not in UPDATE_ORDERS:
             raise LearningError(f"update_order {self.update_order!r} is not one of "
                                 f"{', '.join(UPDATE_ORDERS)}")
+        v = self.eval_every
+        if v is not None and (isinstance(v, bool) or not isinstance(v, int) or v <= 0):
+            raise LearningError(f"eval_every must be an integer > 0 (episodes), got {v!r}")
+
+    @property
+    def eval_interval(self) -> int:
+        """Episodes between two evaluations of the greedy policy: ``eval_every``, else
+        ``ceil(episodes / 100)`` (about 100 points a run)."""
+        return self.eval_every if self.eval_every is not None else -(-self.episodes // 100)
 
     @classmethod
     def from_spec(cls, spec: LearningSpec, **overrides: Any) -> LearnSettings:
@@ -148,6 +159,117 @@ def paper_learning(episodes: int = 15000) -> dict[str, Any]:
                 update_order="forward", initial_q="zero")
 
 
+# ---------------------------------------------------------------------- learning curve
+@dataclass(frozen=True, eq=False)
+class LearningCurve:
+    """The greedy policy of the Q-table, evaluated without exploration during a run.
+
+    Points at episode 0 (before learning), after every ``eval_interval`` episodes and after the
+    last one. Each point follows the greedy policy from the start state on the grid
+    (:func:`~uavarm.control.qlearning.rollout.path_figures`: the figures over the whole target).
+
+    Attributes
+    ----------
+    episode : ndarray (n,) int64
+        Episodes done at each point.
+    greedy_return : ndarray (n,)
+        Discounted return of the greedy path, the quantity the DP maximises.
+    greedy_avg_reward : ndarray (n,)
+        Its mean step reward (max 10).
+    greedy_rmse_m : ndarray (n,)
+        Its EE-target RMSE [m].
+    behaviour_reward : ndarray (n,)
+        Mean step reward of the training episodes since the previous point (exploration
+        included; nan at episode 0).
+    """
+
+    episode: NDArray[np.int64]
+    greedy_return: NDArray[np.float64]
+    greedy_avg_reward: NDArray[np.float64]
+    greedy_rmse_m: NDArray[np.float64]
+    behaviour_reward: NDArray[np.float64]
+
+    FIELDS = ("episode", "greedy_return", "greedy_avg_reward", "greedy_rmse_m",
+              "behaviour_reward")
+
+    @classmethod
+    def empty(cls) -> LearningCurve:
+        return cls(np.zeros(0, np.int64), *(np.zeros(0) for _ in range(4)))
+
+    def appended(self, episode: int, ret: float, avg: float, rmse: float,
+                 behaviour: float) -> LearningCurve:
+        """This curve with one more point."""
+        vals = (episode, ret, avg, rmse, behaviour)
+        return LearningCurve(*(np.append(getattr(self, f), v).astype(getattr(self, f).dtype)
+                               for f, v in zip(self.FIELDS, vals, strict=True)))
+
+    def __len__(self) -> int:
+        return int(self.episode.size)
+
+    def gap_pct(self, dp_return: float) -> NDArray[np.float64]:
+        """Return gap of each point to the DP optimum's, ``100 (V* - G) / V*`` [%]."""
+        if dp_return == 0.0:
+            return np.zeros(self.greedy_return.shape)
+        return 100.0 * (dp_return - self.greedy_return) / dp_return
+
+    def episodes_within(self, pct: float, dp_return: float) -> int | None:
+        """The first evaluated episode from which the greedy return stays within ``pct`` % of
+        the DP optimum's at every later point (None when the last point is not within)."""
+        ok = self.gap_pct(dp_return) <= pct + 1e-9
+        if not ok.size or not ok[-1]:
+            return None
+        bad = np.flatnonzero(~ok)
+        return int(self.episode[bad[-1] + 1] if bad.size else self.episode[0])
+
+    def as_dict(self) -> dict[str, list]:
+        """Plain-data copy (JSON-ready)."""
+        return {f: getattr(self, f).tolist() for f in self.FIELDS}
+
+
+@dataclass(frozen=True, eq=False)
+class CurveBand:
+    """The learning curves of one learner over several seeds, on common evaluation points,
+    beside the DP optimum of its MDP (what the learning figure draws).
+
+    Arrays are (seeds, n) over the points ``episode`` (n,); ``gap_pct`` is each greedy
+    return's gap to ``dp_return`` [%].
+    """
+
+    label: str
+    initial_q: str
+    episode: NDArray[np.int64]
+    gap_pct: NDArray[np.float64]
+    greedy_avg_reward: NDArray[np.float64]
+    greedy_rmse_m: NDArray[np.float64]
+    behaviour_reward: NDArray[np.float64]
+    dp_return: float
+    dp_avg_reward: float
+    dp_rmse_m: float  # [m]
+
+    @classmethod
+    def stack(cls, label: str, initial_q: str, curves: list[LearningCurve], dp_return: float,
+              dp_avg_reward: float, dp_rmse_m: float) -> CurveBand:
+        """Stack the curves of runs with the same settings (the same evaluation points).
+
+        Raises
+        ------
+        LearningError
+            For no curves, or curves on different evaluation points.
+        """
+        if not curves or any(not np.array_equal(c.episode, curves[0].episode) for c in curves):
+            raise LearningError("the curves to stack must be on the same evaluation points")
+        return cls(label, initial_q, curves[0].episode.copy(),
+                   np.array([c.gap_pct(dp_return) for c in curves]),
+                   np.array([c.greedy_avg_reward for c in curves]),
+                   np.array([c.greedy_rmse_m for c in curves]),
+                   np.array([c.behaviour_reward for c in curves]),
+                   float(dp_return), float(dp_avg_reward), float(dp_rmse_m))
+
+    @property
+    def seeds(self) -> int:
+        return int(self.gap_pct.shape[0])
+
+
 # ---------------------------------------------------------------------- state and result
 @dataclass(frozen=True, eq=False)
 class TrainState:
@@ -170,6 +292,8 @@ class TrainState:
     seed : int
     fingerprint : str
         The MDP's fingerprint.
+    curve : LearningCurve
+        The greedy policy's figures at the evaluation points so far.
     """
 
     q: NDArray[np.float64]
@@ -180,6 +304,7 @@ class TrainState:
     settings: LearnSettings
     seed: int
     fingerprint: str
+    curve: LearningCurve = field(default_factory=LearningCurve.empty)
 
     def meta(self) -> dict[str, Any]:
         """The JSON-ready non-array part."""
@@ -192,8 +317,9 @@ class TrainResult:
     """A finished (or interrupted) training run.
 
     ``train_seconds`` is the time of the compiled episode loop and the random draws, without
-    numba's compile time (``compile_seconds``, spent once per process) and without checkpoint
-    writing (``checkpoint_seconds``).
+    numba's compile time (``compile_seconds``, spent once per process), without checkpoint
+    writing (``checkpoint_seconds``) and without the greedy evaluations of the learning curve
+    (``eval_seconds``).
     """
 
     state: TrainState
@@ -203,6 +329,7 @@ class TrainResult:
     checkpoint_seconds: float  # [s]
     episodes_run: int  # [-] episodes run in this process
     interrupted: bool = False
+    eval_seconds: float = 0.0  # [s] the greedy evaluations of the learning curve
 
     @property
     def q(self) -> NDArray[np.float64]:
@@ -359,7 +486,7 @@ def train(mdp: ArmMdp, settings: LearnSettings, seed: int, *,
         return TrainState(q=q_view, visits=v_view, episode=done,
                           episode_reward=history[:done].copy(),
                           rng_state=rng.bit_generator.state, settings=settings, seed=state.seed,
-                          fingerprint=mdp.fingerprint)
+                          fingerprint=mdp.fingerprint, curve=curve)
 
     flag = _SigintFlag()
     main = threading.current_thread() is threading.main_thread()
@@ -374,9 +501,25 @@ def train(mdp: ArmMdp, settings: LearnSettings, seed: int, *,
         bar = tqdm(total=E, initial=done, unit="ep", file=sys.stderr, dynamic_ncols=True,
                    desc="Q-learning", leave=False)
     updates, t_train, t_ckpt, run = 0, 0.0, 0.0, 0
+    every = settings.eval_interval
+    path = np.empty(K + 1, np.int64)
+    curve = state.curve
+
+    def evaluate_greedy() -> None:
+        nonlocal curve
+        n_path = _kernels.greedy_path(q, allowed, offsets, mdp.start, path)
+        _, ret, m = path_figures(mdp, path[:n_path], settings.discount)
+        last = int(curve.episode[-1]) if len(curve) else 0
+        behaviour = float(history[last:done].mean()) if done > last else float("nan")
+        curve = curve.appended(done, ret, m.avg_reward, m.rmse_m, behaviour)
+
+    t0 = time.perf_counter()
+    if done == 0 and not len(curve):
+        evaluate_greedy()
+    t_eval = time.perf_counter() - t0
     try:
         while done < end and not flag.hit:
-            n = min(CHUNK_EPISODES, end - done)
+            n = min(CHUNK_EPISODES, end - done, every - done % every)
             if checkpoint_every:
                 n = min(n, checkpoint_every - done % checkpoint_every)
             t0 = time.perf_counter()
@@ -390,6 +533,10 @@ def train(mdp: ArmMdp, settings: LearnSettings, seed: int, *,
             history[done:done + n] = out
             done += n
             run += n
+            if done % every == 0 or done == E:
+                t0 = time.perf_counter()
+                evaluate_greedy()
+                t_eval += time.perf_counter() - t0
             if bar is not None:
                 bar.update(n)
                 bar.set_postfix(avg_reward=f"{history[max(0, done - 500):done].mean():.3f}")
@@ -405,7 +552,7 @@ def train(mdp: ArmMdp, settings: LearnSettings, seed: int, *,
             bar.close()
     result = TrainResult(state=snapshot(), updates=updates, train_seconds=t_train,
                          compile_seconds=compile_s, checkpoint_seconds=t_ckpt, episodes_run=run,
-                         interrupted=flag.hit)
+                         interrupted=flag.hit, eval_seconds=t_eval)
     if flag.hit:
         written = on_checkpoint(result.state) if on_checkpoint is not None else None
         raise TrainingInterrupted(result, written)

@@ -45,7 +45,7 @@ class GridRollout:
     rewards : ndarray (n-1,)    rewards of the steps
     discounted_return : float   ``sum_k discount^k r_k``
     complete : bool             False when a dead end stopped the rollout
-    metrics : TrackingMetrics   over the n samples (reward: the n-1 step rewards)
+    metrics : TrackingMetrics   over the whole target (:func:`path_figures`)
     """
 
     t: NDArray[np.float64]
@@ -59,6 +59,24 @@ class GridRollout:
     discounted_return: float
     complete: bool
     metrics: TrackingMetrics
+
+
+def path_figures(mdp: ArmMdp, states: NDArray[np.integer],
+                 discount: float) -> tuple[NDArray[np.float64], float, TrackingMetrics]:
+    """Step rewards, discounted return and tracking figures of a grid path (states from k = 0).
+
+    The figures are over the whole target: a path stopped by a dead end after n < N samples
+    counts the other samples as missed (distance = reach, reward 0), so a short path cannot
+    look better than a complete one.
+    """
+    st = np.asarray(states, dtype=np.int64)
+    n = st.size
+    idx = np.arange(n)
+    rewards = mdp.reward[idx[1:], st[1:]]
+    metrics = tracking_metrics(mdp.ee[idx, st], mdp.target[:n], mdp.reach,
+                               rewards=rewards if n > 1 else np.zeros(0),
+                               samples=mdp.n_samples)
+    return rewards, discounted_return(rewards, discount), metrics
 
 
 def _rollout(mdp: ArmMdp, choose, discount: float) -> GridRollout:
@@ -76,16 +94,11 @@ def _rollout(mdp: ArmMdp, choose, discount: float) -> GridRollout:
     ac = np.array(actions, dtype=np.int64)
     n = st.size
     idx = np.arange(n)
-    rewards = mdp.reward[idx[1:], st[1:]]
+    rewards, ret, metrics = path_figures(mdp, st, discount)
     tau = mdp.torque(idx[:-1], st[:-1], ac) if n > 1 else np.zeros((0, mdp.n_arm))
-    ee = mdp.ee[idx, st]
-    tg = mdp.target[:n]
-    metrics = tracking_metrics(ee, tg, mdp.reach,
-                               rewards=rewards if n > 1 else np.zeros(1))
     return GridRollout(t=mdp.t[:n].copy(), states=st, q=mdp.angles[st], actions=ac, tau=tau,
-                       ee=ee, target=tg.copy(), rewards=rewards,
-                       discounted_return=discounted_return(rewards, discount),
-                       complete=n == K + 1, metrics=metrics)
+                       ee=mdp.ee[idx, st], target=mdp.target[:n].copy(), rewards=rewards,
+                       discounted_return=ret, complete=n == K + 1, metrics=metrics)
 
 
 def rollout_q(mdp: ArmMdp, q: NDArray[np.float64], discount: float) -> GridRollout:

@@ -51,6 +51,11 @@ class TrainingReport:
         best = self.dp.start_return
         return 100.0 * (best - self.greedy.discounted_return) / best if best else 0.0
 
+    def episodes_within(self, pct: float) -> int | None:
+        """First evaluated episode from which the greedy return stays within ``pct`` % of the
+        DP optimum's (None: not within by the end of the run)."""
+        return self.train.state.curve.episodes_within(pct, self.dp.start_return)
+
     def figures(self) -> dict[str, Any]:
         """JSON-ready figures (the keys of ``uavarm train --json``)."""
         tr, g, d, m = self.train, self.greedy, self.dp_rollout, self.mdp
@@ -82,6 +87,12 @@ class TrainingReport:
             "return_gap_pct": self.return_gap_pct,
             "gap_to_dp_pct": self.return_gap_pct,
             "initial_q": st.settings.initial_q,
+            "episodes_to_5pct": self.episodes_within(5.0),
+            "episodes_to_1pct": self.episodes_within(1.0),
+            "eval_every": st.settings.eval_interval,
+            "eval_seconds": tr.eval_seconds,
+            "learning_curve": {**st.curve.as_dict(),
+                               "gap_pct": st.curve.gap_pct(self.dp.start_return).tolist()},
             "dynamics": {r.mode: r.summary() for r in self.dynamics},
             "mdp": {"bins": m.spec.bins, "action_step": m.spec.action_step,
                     "reward_shape": m.spec.reward_shape, "reward_scale_m": m.spec.reward_scale,
