@@ -356,3 +356,21 @@ def test_track_cli_runs_the_mpc_on_the_three_joint_variant(tmp_path, capsys, mon
     f = json.loads(capsys.readouterr().out)
     assert f["completed"] and len(f["max_abs_tau_Nm"]) == 3, f["events"]
     assert f["rmse_m"] < 1e-4 and f["controller"]["fallbacks"] == 0
+
+
+def test_one_joint_arm_tracks_its_circle_on_a_free_base():
+    """A 1-joint arm under a target it can reach (fixed in the body, 3 s of a cruise): measured
+    RMSE 17 um, 4 iterations a step."""
+    robot = AerialManipulator.from_xml(to_urdf(VariantParameters(
+        link_lengths=(0.3, 0.2), link_masses=(0.2, 0.1)).with_links(1)))
+    tw = np.linspace(0.0, 3.0, 61)
+    base = BaseTrajectory.from_waypoints([0.0, 3.0], [[0.0, 1.5], [0.6, 1.6]],
+                                         VehicleLimits(3.0, 30.0, 0.6, 2.0), check=False, dt=0.01)
+    b = base.at(tw)
+    p = np.array([robot.body_to_world((b.x[k], b.z[k], b.pitch[k]), robot.ee_in_body([0.3]))
+                  for k in range(tw.size)])
+    target = targets.Target(tw, p, np.gradient(p, tw, axis=0))
+    arm = MpcArm(robot, target, base, OFF)
+    res = simulate(robot, base, target, arm, SimSettings())
+    assert res.completed and not arm.mpc.stats.fallbacks
+    assert res.metrics.rmse_m <= 1e-4 and max(arm.mpc.stats.iterations) <= 6

@@ -316,3 +316,21 @@ def test_three_joint_baseline_tracks_on_a_cruise(mode, base_control):
     assert r.metrics.rmse_m <= 3e-3
     assert np.all(np.abs(r.tau_arm) <= robot.arm_effort_limit + 1e-12)
     assert r.max_base_deviation_m < 0.05
+
+
+# measured on 3 s (mm), free base: 1 joint 0.48, 5 joints 13.4 (the light arm, the IK nearest
+# its planned path at every step); the bounds leave about 2x
+@pytest.mark.parametrize("n, q0, bound", [(1, [0.3], 1e-3),
+                                          (5, [0.5, -1.2, 1.2, -1.2, 1.0], 0.03)])
+def test_baseline_tracks_a_cruise_with_one_or_five_joints(n, q0, bound):
+    robot = _arm(n)
+    base = _cruise(3.0, 0.6)
+    target = _target_following(robot, base, np.array(q0), 3.0)
+    if n > 1:  # the EE moves in the body (a 1-joint arm reaches only its circle)
+        target = Target(target.t, target.p + 0.05 * np.sin(target.t)[:, None],
+                        target.v + 0.05 * np.cos(target.t)[:, None])
+    arm = ComputedTorqueArm(robot, target, base)
+    r = simulate(robot, base, target, arm, SimSettings())
+    assert r.completed, r.events
+    assert r.metrics.rmse_m <= bound and r.max_base_deviation_m < 0.01
+    assert r.tau_arm.shape[1] == n and np.all(np.abs(r.tau_arm) <= robot.arm_effort_limit + 1e-12)
