@@ -1,11 +1,17 @@
 """Atomic file writes (a temp file in the destination folder, then ``os.replace``) and the
-names that may become part of an output path."""
+names that may become part of an output path.
+
+A temporary file or folder is named ``.NAME.tmp-PID-XXXX`` after the destination ``NAME`` and the
+process that writes it, so that a writer killed mid-write (SIGKILL: no clean-up runs) leaves a
+temporary that the next write of ``NAME`` recognises as stale (its process is gone) and removes.
+"""
 
 from __future__ import annotations
 
 import contextlib
 import os
 import re
+import shutil
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
@@ -40,6 +46,44 @@ def safe_stem(stem: str) -> str:
     return out if not unsafe_name(out) else "scenario"
 
 
+def temporary_prefix(path: str | os.PathLike[str]) -> str:
+    """The name prefix of this process's temporaries for ``path``: ``.NAME.tmp-PID-``."""
+    return f".{Path(path).name}.tmp-{os.getpid()}-"
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's process
+        return True
+    return True
+
+
+def remove_stale_temporaries(path: str | os.PathLike[str]) -> list[Path]:
+    """Remove the temporaries of ``path`` (files or folders beside it, ``.NAME.tmp-PID-*``)
+    whose writing process no longer runs; returns what was removed. Those of running processes
+    (a concurrent writer) are left alone."""
+    path = Path(path)
+    pattern = re.compile(rf"\.{re.escape(path.name)}\.tmp-(\d+)-")
+    removed = []
+    try:
+        entries = list(path.parent.iterdir())
+    except OSError:
+        return removed
+    for entry in entries:
+        m = pattern.match(entry.name)
+        if m is None or _alive(int(m.group(1))):
+            continue
+        if entry.is_dir() and not entry.is_symlink():
+            shutil.rmtree(entry, ignore_errors=True)
+        else:
+            entry.unlink(missing_ok=True)
+        removed.append(entry)
+    return removed
+
+
 @contextlib.contextmanager
 def atomic_open(path: str | os.PathLike[str], mode: str = "w") -> Iterator[IO]:
     """Open a temporary file beside ``path``; on a clean exit it replaces ``path`` whole.
@@ -53,7 +97,8 @@ def atomic_open(path: str | os.PathLike[str], mode: str = "w") -> Iterator[IO]:
         When the folder does not exist or is not writable (the temporary file is removed).
     """
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    remove_stale_temporaries(path)
+    fd, tmp = tempfile.mkstemp(prefix=temporary_prefix(path), suffix=".tmp", dir=path.parent)
     try:
         kwargs = {} if "b" in mode else {"encoding": "utf-8"}
         with os.fdopen(fd, mode, **kwargs) as fh:

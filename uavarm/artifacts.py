@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from uavarm._io import unsafe_name
+from uavarm._io import remove_stale_temporaries, temporary_prefix, unsafe_name
 from uavarm.errors import UavarmError
 
 #: Home of the exported missions when none is given: PX4's SITL default home (Zurich).
@@ -86,6 +86,11 @@ def check_output_dir(out: str | os.PathLike[str]) -> Path:
 def staged_dir(out: str | os.PathLike[str]) -> Iterator[Path]:
     """Yield a temporary folder; on success it replaces ``out`` as a whole.
 
+    The old folder is moved aside to ``.NAME.old``, the new one put in its place, then the old
+    one removed. A writer killed (SIGKILL) while it fills the temporary leaves ``out`` as it was
+    (the next run removes the stale temporary); one killed in the instant between the two
+    renames leaves the old folder at ``.NAME.old``, and the next run puts it back first.
+
     Raises
     ------
     OutputError
@@ -97,20 +102,24 @@ def staged_dir(out: str | os.PathLike[str]) -> Iterator[Path]:
         raise OutputError(f"{out}: is a symbolic link; give the folder it points to")
     if out.exists() and not out.is_dir():
         raise OutputError(f"{out}: is a file, not a folder")
+    old = out.with_name(f".{out.name}.old")
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+        if not out.exists() and old.is_dir() and not old.is_symlink():
+            os.replace(old, out)  # a run killed between the renames: the old folder back
+        remove_stale_temporaries(out)
+        tmp = Path(tempfile.mkdtemp(prefix=temporary_prefix(out), dir=out.parent))
     except OSError as exc:
         raise OutputError(f"{out}: cannot write here ({exc.strerror})") from None
     try:
         yield tmp
-        old = None
+        moved = False
         if out.exists():
-            old = out.with_name(f".{out.name}.old")
             shutil.rmtree(old, ignore_errors=True)
             os.replace(out, old)
+            moved = True
         os.replace(tmp, out)
-        if old is not None:
+        if moved:
             shutil.rmtree(old, ignore_errors=True)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
