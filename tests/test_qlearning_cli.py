@@ -161,18 +161,72 @@ def test_unreachable_target_exits_2(task, capsys, tmp_path):
     assert code == 2 and "step " in err and "from the shoulder" in err
 
 
+CONTRACT = ("cell", "mode", "learning_rate", "discount", "bins", "seeds", "rmse_m_mean",
+            "rmse_m_sd", "avg_reward_mean", "avg_reward_sd", "episodes_to_5pct",
+            "episodes_to_1pct", "dp_rmse_m", "dp_avg_reward", "paper_rmse_m",
+            "paper_avg_reward")
+
+
 def test_sweep_rows(task, capsys):
     sc, csv, _ = task
     code, out, _ = run(capsys, "sweep", sc, "--base", csv, "--seeds", "2", "--workers", "1",
                        "--episodes", "100", "--json")
     assert code == 0
     rows = json.loads(out)["rows"]
-    assert [r["cell"] for r in rows][:3] == ["baseline", "learning rate 0.01",
-                                             "learning rate 0.001"]
-    assert [r["bins"] for r in rows][-2:] == [19, 11] and all(r["seeds"] == 2 for r in rows)
-    base = rows[0]
-    assert (base["paper_rmse_m"], base["paper_avg_reward"]) == (0.08, 7.93)
-    assert all(r["return_gap_pct_mean"] >= -1e-9 for r in rows)
+    assert all(k in r for r in rows for k in CONTRACT)
+    cells = {m: [r["cell"] for r in rows if r["mode"] == m] for m in ("paper", "ours")}
+    assert cells["paper"] == ["baseline", "learning rate 0.01", "learning rate 0.001",
+                              "discount 0.5", "discount 0.2", "samples +25 %", "samples -25 %"]
+    ours_rate = next(r["learning_rate"] for r in rows if r["mode"] == "ours")
+    assert ("learning rate 0.1" in cells["ours"]) == (ours_rate != 0.1)  # else the baseline
+    assert set(cells["ours"]) - {"learning rate 0.1"} == set(cells["paper"])
+    assert [r["bins"] for r in rows if r["mode"] == "paper"][-2:] == [19, 11]
+    assert all(r["seeds"] == 2 and r["initial_q"] == "zero" for r in rows)
+    paper = {r["cell"]: r for r in rows if r["mode"] == "paper"}
+    assert (paper["baseline"]["paper_rmse_m"], paper["baseline"]["paper_avg_reward"]) == \
+        (0.08, 7.93)
+    assert (paper["samples -25 %"]["paper_rmse_m"],
+            paper["samples -25 %"]["paper_avg_reward"]) == (0.16, -2.67)
+    assert paper["baseline"]["learning_rate"] == 0.1
+    for r in rows:
+        assert r["return_gap_pct_mean"] >= -1e-9 and r["rmse_m_mean"] >= r["dp_rmse_m"] - 1e-9
+        for key in ("episodes_to_5pct", "episodes_to_1pct"):
+            assert r[key] is None or 0 <= r[key] <= 100
+        if r["cell"].startswith("discount"):
+            assert isinstance(r["dp_path_as_baseline"], bool) and r["note"]
+    # the same seeds give the same table
+    code, again, _ = run(capsys, "sweep", sc, "--base", csv, "--seeds", "2", "--workers", "1",
+                         "--episodes", "100", "--json", "--mode", "paper")
+    mine = [r for r in json.loads(again)["rows"]]
+    assert [(r["rmse_m_mean"], r["episodes_to_1pct"]) for r in mine] == \
+        [(r["rmse_m_mean"], r["episodes_to_1pct"]) for r in rows if r["mode"] == "paper"]
+
+
+@pytest.mark.parametrize("flags, pattern", [
+    (("--seeds", "0"), r"--seeds: must be an integer in \[1, "),
+    (("--seeds", "two"), r"--seeds: 'two' is not an integer"),
+    (("--seeds", "2.5"), r"--seeds: '2.5' is not an integer"),
+    (("--eval-every", "0"), r"--eval-every: must be an integer in \[1, "),
+    (("--eval-every", "1e3"), r"--eval-every: '1e3' is not an integer"),
+    (("--initial-q", "optimistic"), r"--initial-q: invalid choice: 'optimistic'"),
+    (("--mode", "both-ways"), r"--mode: invalid choice: 'both-ways'"),
+])
+def test_sweep_bad_input_exits_2_with_one_line(task, capsys, flags, pattern):
+    import re
+
+    sc, csv, _ = task
+    code, out, err = run(capsys, "sweep", sc, "--base", csv, "--workers", "1", *flags)
+    assert code == 2 and out == ""
+    assert err.count("\n") == 1 and re.search(pattern, err), err
+
+
+def test_eval_every_in_a_scenario_is_checked(task, capsys, tmp_path):
+    _, csv, _ = task
+    for value, pattern in (("0", "eval_every = 0"), ("2.5", "eval_every must be an integer")):
+        bad = tmp_path / "bad.toml"
+        bad.write_text(SCENARIO + f"eval_every = {value}\n")
+        code, _, err = run(capsys, "train", str(bad), "--base", csv, "--out", str(tmp_path / "o"))
+        assert code == 2 and err.count("\n") == 1 and pattern in err, err
 
 
 def test_bins_beyond_the_memory_budget_exit_2_with_one_line(task, capsys):

@@ -381,16 +381,18 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 def cmd_sweep(args: argparse.Namespace) -> int:
     from uavarm.artifacts import dumps
-    from uavarm.control.qlearning.sweep import format_table, run_sweep
+    from uavarm.control.qlearning.sweep import MODES, format_table, run_sweep
 
+    mode = "ours" if args.ours else args.mode
     scenario, _robot, _target, base = _learning_inputs(args)
-    rows = run_sweep(scenario, base, seeds=args.seeds, workers=args.workers,
-                     episodes=args.episodes, mode="ours" if args.ours else "paper",
-                     initial_q=args.initial_q, progress=sys.stderr.isatty() and not args.json)
+    result = run_sweep(scenario, base, seeds=args.seeds, workers=args.workers,
+                       episodes=args.episodes, modes=MODES if mode == "both" else (mode,),
+                       initial_q=args.initial_q, eval_every=args.eval_every,
+                       progress=sys.stderr.isatty() and not args.json and not args.quiet)
     if args.json:
-        print(dumps({"rows": [r.as_dict() for r in rows]}))
+        print(dumps(result.as_dict()))
     else:
-        print(format_table(rows))
+        print(format_table(result))
     return 0
 
 
@@ -703,20 +705,26 @@ def build_parser() -> argparse.ArgumentParser:
     tr.set_defaults(func=cmd_train)
 
     sw = sub.add_parser(
-        "sweep", help="the paper's Table I: learning rate, discount, bins, several seeds",
+        "sweep", help="the paper's Table I in the paper's mode and ours, several seeds",
         description="Run the paper's Table I (learning rate 0.1/0.01/0.001, discount "
-                    "0.9/0.5/0.2, bins +-25 %) with several seeds per cell in parallel "
-                    "processes; print mean +- sd of RMSE and average reward beside the DP "
-                    "optimum and the paper's values.")
+                    "0.9/0.5/0.2, samples +-25 %: the angle bins per joint) in the paper's "
+                    "mode and in ours, with several seeds per cell in parallel processes; print "
+                    "mean +- sd of the greedy policy's RMSE and average reward beside the "
+                    "paper's values, the episodes to within 5 % and 1 % of the DP return, the "
+                    "DP optimum of each cell, and what each cell changes.")
     sw.add_argument("scenario", nargs="?", default=None,
                     help="scenario file or embedded name (default: default)")
     sw.add_argument("--seeds", type=_seeds, default=5, metavar="K", help="seeds per cell (5)")
     sw.add_argument("--workers", type=_workers, default=2, metavar="N", help="processes (2)")
     sw.add_argument("--episodes", type=_episodes, metavar="N",
                     help="episodes (default: scenario's)")
-    sw.add_argument("--ours", action="store_true",
-                    help="vary our learner (the scenario's settings) instead of the paper's")
-    sw.add_argument("--initial-q", choices=("zero", "lookahead"), help="Q before learning")
+    sw.add_argument("--mode", choices=("both", "paper", "ours"), default="both",
+                    help="the paper's learner, ours (the scenario's settings), or both (default)")
+    sw.add_argument("--ours", action="store_true", help="the same as --mode ours")
+    sw.add_argument("--initial-q", choices=("zero", "lookahead"),
+                    help="Q before learning in every mode (default: zero in both)")
+    sw.add_argument("--eval-every", type=_episodes, metavar="N",
+                    help="evaluate the greedy policy every N episodes (default: episodes / 100)")
     sw.add_argument("--base", metavar="CSV", help="base trajectory CSV instead of planning one")
     sw.add_argument("--json", action="store_true", help="print the rows as JSON")
     sw.add_argument("--quiet", action="store_true", help="no progress on stderr")

@@ -162,7 +162,6 @@ def _stage_plan(w: _Writer, ctx: dict, opts: ReportOptions) -> None:
 def _stage_train(w: _Writer, ctx: dict, opts: ReportOptions) -> None:
     from uavarm import plots
     from uavarm.control.qlearning import LearnSettings, MdpSpec, paper_learning, train_tracking
-    from uavarm.control.qlearning.learn import CurveBand
 
     sc, sp = w.scenario, ctx["plan"]
     robot = sc.load_robot()
@@ -188,27 +187,21 @@ def _stage_train(w: _Writer, ctx: dict, opts: ReportOptions) -> None:
                        "target_x_m", "target_z_m"],
           np.column_stack([g.t, g.q, np.vstack([g.tau, np.full((1, n), np.nan)]), g.ee,
                            g.target]))
-    bands = [CurveBand.stack(name, r.train.state.settings.initial_q, [r.train.state.curve],
-                             r.dp.start_return, f["dp_avg_reward"], f["dp_rmse_m"])
-             for name, r in (("ours", rep), ("paper's algorithm", rep_paper))]
-    w.figure(plots.learning_figure(bands, PAPER["avg_reward"], PAPER["rmse_m"]), "learning",
-             f"Learning curves of the greedy policy, evaluated without exploration every "
-             f"{ours.eval_interval} episodes (seed {sc.seed}, both from Q = 0): its return's gap "
-             f"to the DP optimum, its mean step reward beside that of the exploring training "
-             f"episodes (dashed), and its RMSE; the DP optimum and the paper's 7.93 and 0.08 m "
-             f"as lines.", f"uavarm train {w.spec} [--paper]")
-    _curve_csv(w, "learning", bands)
     rows = []
     for name, x in (("ours", f), ("paper's settings", fp)):
         rows.append([name, INITIAL_Q_NAMES[x["initial_q"]], x["episodes"], x["rmse_m"],
-                     x["accuracy_pct"], x["avg_reward"], x["gap_to_dp_pct"], x["train_seconds"],
+                     x["accuracy_pct"], x["avg_reward"], x["gap_to_dp_pct"],
+                     _episodes_cell(x["episodes_to_1pct"], x["episodes"]), x["train_seconds"],
                      x["updates_per_second"] / 1e6])
     rows.append(["DP optimum", "—", "—", f["dp_rmse_m"], f["dp_accuracy_pct"],
-                 f["dp_avg_reward"], 0.0, f["mdp"]["dp_seconds"], None])
+                 f["dp_avg_reward"], 0.0, "—", f["mdp"]["dp_seconds"], None])
     rows.append(["paper", "not stated", PAPER["episodes"], PAPER["rmse_m"],
-                 PAPER["accuracy_pct"], PAPER["avg_reward"], None, None, None])
-    w.text(_table(["run", "initial Q", "episodes", "RMSE [m]", "accuracy [%]", "avg reward",
-                   "gap to DP [%]", "train [s]", "M updates/s"], rows))
+                 PAPER["accuracy_pct"], PAPER["avg_reward"], None, None, None, None])
+    w.text(f"Seed {sc.seed}; the greedy policy after the run (learning curves over several "
+           f"seeds in section 3).\n\n"
+           + _table(["run", "initial Q", "episodes", "RMSE [m]", "accuracy [%]", "avg reward",
+                     "gap to DP [%]", "within 1 % from episode", "train [s]", "M updates/s"],
+                    rows))
 
 
 def _curve_csv(w: _Writer, name: str, bands) -> None:
@@ -224,23 +217,65 @@ def _curve_csv(w: _Writer, name: str, bands) -> None:
                  "greedy_avg_reward", "greedy_rmse_m", "exploring_avg_reward"], rows)
 
 
+def _episodes_cell(v: int | None, episodes: int) -> str:
+    return str(v) if v is not None else f"not within {episodes:,}"
+
+
+def _pm(mean: float, sd: float, fmt: str) -> str:
+    return f"{format(mean, fmt)} ± {format(sd, fmt)}"
+
+
 def _stage_table1(w: _Writer, ctx: dict, opts: ReportOptions) -> None:
+    from uavarm import plots
     from uavarm.control.qlearning.sweep import run_sweep
 
     sc, sp = w.scenario, ctx["plan"]
-    rows = run_sweep(sc, sp.trajectory, seeds=opts.sweep_seeds, workers=opts.workers,
-                     episodes=opts.episodes, mode="paper")
+    res = run_sweep(sc, sp.trajectory, seeds=opts.sweep_seeds, workers=opts.workers,
+                    episodes=opts.episodes)
+    rows = res.rows
     ctx["metrics"]["table1"] = [r.as_dict() for r in rows]
-    w.text(f"## 3. Table I: learning rate, discount and discretisation\n\nThe paper's settings "
-           f"(constant rate, ε-greedy), {opts.sweep_seeds} seed(s) per cell "
-           f"(`uavarm sweep {w.spec} --seeds 5` or `uavarm report --full` for more); mean ± "
-           f"sd over the seeds, the DP optimum of each cell's MDP, and the paper's values where "
-           f"it gives them. Data: [table1.csv](table1.csv).\n")
-    table = [[r.cell, r.learning_rate, r.discount, r.bins, f"{r.rmse_mean_m:.4f} ± "
-              f"{r.rmse_sd_m:.4f}", f"{r.reward_mean:.2f} ± {r.reward_sd:.2f}", r.dp_rmse_m,
-              r.dp_avg_reward, r.paper_rmse_m, r.paper_avg_reward] for r in rows]
-    w.text(_table(["cell", "learning rate", "discount", "bins", "RMSE [m]", "avg reward",
-                   "DP RMSE [m]", "DP reward", "paper RMSE [m]", "paper reward"], table))
+    seeds = opts.sweep_seeds
+    w.text(f"## 3. Learning curves and Table I\n\nEvery run starts from Q = 0 unless its row "
+           f"says otherwise; {seeds} seeds per cell ({sc.seed} to {sc.seed + seeds - 1}; "
+           f"`uavarm report --full` or `uavarm sweep {w.spec} --seeds 5` for 5). *Paper*: the "
+           f"paper's algorithm as written (constant learning rate 0.1, forward updates, "
+           f"ε = 0.1 constant); *ours*: the scenario's `[learning]` settings.\n")
+    bands = [res.band(m, "baseline", label) for m, label in
+             (("paper", "paper's algorithm"), ("ours", "ours"))]
+    b0 = rows[0]
+    w.figure(plots.learning_figure(bands, PAPER["avg_reward"], PAPER["rmse_m"]), "learning",
+             f"Learning curves of the greedy policy, evaluated without exploration every "
+             f"{b0.eval_every} episodes, for the paper's algorithm and ours on the default "
+             f"settings (Table I's baseline rows): its return's gap to the DP optimum, its mean "
+             f"step reward beside that of the exploring training episodes (dashed), and its "
+             f"RMSE. Lines: median over {seeds} seeds; bands: their range; the DP optimum and "
+             f"the paper's 7.93 and 0.08 m as lines.", f"uavarm sweep {w.spec} --json")
+    _curve_csv(w, "learning", bands)
+    w.text(f"Table I: the greedy policy after {b0.episodes:,} episodes, mean ± sd over the "
+           f"seeds, beside the paper's value of the same cell; the episodes from which the "
+           f"greedy return stays within 5 % and 1 % of the DP optimum's (median over the seeds, "
+           f"evaluated every {b0.eval_every} episodes); the DP optimum of the cell's MDP and "
+           f"discount. *Samples* is the paper's discretisation: the angle bins per joint "
+           f"(`[learning] bins`, {sc.learning.bins} here). Data: [table1.csv](table1.csv).\n")
+    for mode, title in (("paper", "The paper's algorithm"), ("ours", "Ours")):
+        mine = [r for r in rows if r.mode == mode]
+        if not mine:
+            continue
+        table = [[r.cell, INITIAL_Q_NAMES[r.initial_q], r.learning_rate, r.discount, r.bins,
+                  _pm(r.rmse_m_mean, r.rmse_m_sd, ".4f"), r.paper_rmse_m,
+                  _pm(r.accuracy_pct_mean, r.accuracy_pct_sd, ".2f"),
+                  _pm(r.avg_reward_mean, r.avg_reward_sd, ".2f"), r.paper_avg_reward,
+                  _episodes_cell(r.episodes_to_5pct, r.episodes),
+                  _episodes_cell(r.episodes_to_1pct, r.episodes), r.dp_rmse_m, r.dp_avg_reward]
+                 for r in mine]
+        rate = mine[0].learning_rate_schedule
+        w.text(f"**{title}** (learning rate schedule: {rate}):\n\n" + _table(
+            ["cell", "initial Q", "learning rate", "discount", "bins", "RMSE [m]",
+             "paper RMSE [m]", "accuracy [%]", "avg reward", "paper reward", "within 5 % from",
+             "within 1 % from", "DP RMSE [m]", "DP reward"], table))
+        w.text("What each cell changes:\n\n" + "\n".join(
+            f"- *{r.cell}*: {r.changes}." + (f" {r.note[0].upper()}{r.note[1:]}."
+                                             if r.note else "") for r in mine) + "\n")
     w.csv("table1", list(rows[0].as_dict()), [list(r.as_dict().values()) for r in rows])
 
 
