@@ -8,9 +8,10 @@ on CasADi's SX virtual machine (``codegen="off"``), in the forward and the inver
 and once more compiled on the free base (the thrusts move it; the MPC predicts it from the told
 state). The reference solves the same problem (same settings, same robot) from a cold start
 with IPOPT on MX. Printed as JSON, per robot: per-step wall time (median and p95, Python
-included), time inside the solver, iterations, the tracking RMSE, and the speed-up over that
-robot's reference measured in this run; then the ratios of the 3-joint figures to the 2-joint
-ones (this machine's speed varies between runs: compare within one run).
+included), the process's CPU time per step (steadier than the wall time when other processes
+share the machine), time inside the solver, iterations, the tracking RMSE, and the speed-up
+over that robot's reference measured in this run; then the ratios of the 3-joint figures to
+the 2-joint ones (this machine's speed varies between runs: compare within one run).
 
     uv run python benchmarks/mpc.py [--seconds 3] [--robots quadrotor_2link quadrotor_3link]
 """
@@ -84,6 +85,7 @@ def bench_run(robot, target, base, settings: MpcSettings, mode: str, reference: 
         row["codegen"] = arm.mpc.codegen_note
         st = arm.mpc.stats
         wall = np.array(st.wall_s[1:])
+        row["cpu_median_ms"] = float(np.median(st.cpu_s[1:]) * 1e3)
         row["solver_median_ms"] = float(np.median(st.solver_s[1:]) * 1e3)
         row["iterations_median"] = float(np.median(st.iterations[1:]))
         row["iterations_max"] = int(np.max(st.iterations[1:]))
@@ -128,6 +130,8 @@ def main() -> None:
         out["ratios"] = {
             "robots": f"{args.robots[1]} / {args.robots[0]}",
             **{name: {"step_median": b[name]["step_median_ms"] / a[name]["step_median_ms"],
+                      **({"cpu_median": b[name]["cpu_median_ms"] / a[name]["cpu_median_ms"]}
+                         if "cpu_median_ms" in a[name] else {}),
                       "rmse": b[name]["rmse_m"] / a[name]["rmse_m"]}
                for name in a}}
     print(json.dumps(out, indent=2))

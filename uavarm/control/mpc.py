@@ -196,6 +196,9 @@ class MpcStats:
     """Per-step figures, appended by :meth:`ArmMpc.step`."""
 
     wall_s: list[float] = field(default_factory=list)  # [s] whole step (Python included)
+    # [s] this process's CPU time over the whole step: on a shared machine, where wall_s also
+    # counts the time other processes held the CPU, the steadier figure
+    cpu_s: list[float] = field(default_factory=list)
     # [s] inside the NLP solver (Fatrop's own total; IPOPT: the time in the NLP's functions)
     solver_s: list[float] = field(default_factory=list)
     iterations: list[int] = field(default_factory=list)
@@ -665,7 +668,7 @@ class ArmMpc:
         MpcError
             For inputs of the wrong size or not finite.
         """
-        began = time.perf_counter()
+        began, began_cpu = time.perf_counter(), time.process_time()
         s, n = self.settings, self.n
         q_arm = _check_vector("q_arm", q_arm, n)
         v_arm = _check_vector("v_arm", v_arm, n)
@@ -706,6 +709,7 @@ class ArmMpc:
         tau = np.clip(tau, -self.robot.arm_effort_limit, self.robot.arm_effort_limit)
         self._tau_last = tau
         self.stats.wall_s.append(time.perf_counter() - began)
+        self.stats.cpu_s.append(time.process_time() - began_cpu)
         inner = stats.get("fatrop", {}).get("time_total") if s.solver == "fatrop" else \
             sum(v for k, v in stats.items() if k.startswith("t_wall_")) or None
         self.stats.solver_s.append(float(inner) if inner is not None else float("nan"))
