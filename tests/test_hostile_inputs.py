@@ -345,3 +345,23 @@ def test_the_scenario_key_allows_a_vehicle_that_cannot_hover(tmp_path):
     path.write_text(DEFAULT.replace("[target]", "[uav]\nmax_thrust_per_side = 1.0\n"
                                     "allow_no_hover = true\n\n[target]", 1))
     assert load_scenario(path).load_robot().thrust.max_thrust_per_side == 1.0
+
+
+# --------------------------------------------------------------------------- special files
+@pytest.mark.parametrize("argv", [
+    ["plan", "/dev/zero", "--quiet"],
+    ["track", "--quiet", "--base-trajectory", "/dev/zero", "--controller", "baseline"],
+    ["track", "--quiet", "--base-trajectory", "/dev/zero.ulg", "--controller", "baseline"],
+])
+def test_a_device_or_folder_given_as_a_file_is_refused_at_once(argv, capsys):
+    began = time.perf_counter()
+    refused(capsys, argv, "/dev/zero")
+    assert time.perf_counter() - began < 30.0
+
+
+def test_a_target_csv_that_is_a_device_is_refused(tmp_path, capsys):
+    text = DEFAULT.replace('kind = "polyline"', 'kind = "csv"\nfile = "/dev/zero"')
+    text = text.replace("points = [[0.0, 2.4], [1.2, 2.7], [2.4, 2.4]]\n", "")
+    path = tmp_path / "s.toml"
+    path.write_text(text)
+    refused(capsys, ["plan", str(path), "--quiet"], "not a regular file")

@@ -46,6 +46,27 @@ def safe_stem(stem: str) -> str:
     return out if not unsafe_name(out) else "scenario"
 
 
+def input_problem(path: str | os.PathLike[str], max_bytes: int) -> str:
+    """Why ``path`` cannot be read as an input file, or "" when it can: it must exist and be a
+    regular file (not a folder, a device such as /dev/zero, or a pipe) of at most ``max_bytes``.
+    """
+    p = Path(path)
+    try:
+        st = p.stat()
+    except FileNotFoundError:
+        return "no such file"
+    except OSError as exc:
+        return f"cannot be read ({exc.strerror})"
+    if p.is_dir():
+        return "is a folder, not a file"
+    if not p.is_file():
+        return "is not a regular file"
+    if st.st_size > max_bytes:
+        return f"is {st.st_size / 2**20:.0f} MiB; uavarm reads files of at most " \
+               f"{max_bytes / 2**20:.0f} MiB"
+    return ""
+
+
 def temporary_prefix(path: str | os.PathLike[str]) -> str:
     """The name prefix of this process's temporaries for ``path``: ``.NAME.tmp-PID-``."""
     return f".{Path(path).name}.tmp-{os.getpid()}-"

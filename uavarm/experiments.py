@@ -21,12 +21,14 @@ from numpy.typing import NDArray
 
 from planners.errors import InvalidParameterError, TrajectoryFileError
 from planners.trajectory import BaseTrajectory
+from uavarm._io import input_problem
 from uavarm.control import ARM_CONTROLLERS
 from uavarm.control.arm import ComputedTorqueArm, train_rl_controller
 from uavarm.control.plan_table import PlanTable
 from uavarm.control.thrust import BaseController, BaseGains
 from uavarm.disturbance import Disturbance, scale_arm_mass
 from uavarm.errors import SimulationError, UnreachableError
+from uavarm.limits import MAX_INPUT_BYTES
 from uavarm.model import AerialManipulator
 from uavarm.scenario import Scenario, build_region
 from uavarm.sim import SimResult, SimSettings, check_base_trajectory, simulate
@@ -58,6 +60,8 @@ def load_base_trajectory(path: str | os.PathLike, scenario: Scenario, robot: Aer
         For an unreadable or malformed file (the message names the file, row or column).
     """
     p = Path(path)
+    if why := input_problem(p, MAX_INPUT_BYTES):
+        raise SimulationError(f"--base-trajectory: {p}: {why}")
     try:
         if p.suffix.lower() == ".ulg":
             from planners.flightlog import read_ulog

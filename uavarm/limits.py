@@ -27,6 +27,7 @@ MAX_PLANNER_GRID_POINTS = 200_000_000  # [-] cells x time slices of that grid (d
 MAX_PLANNER_ITERATIONS = 10_000_000  # [-] planner iterations (default budget: 4000)
 MAX_PLANNER_TIME = 3600.0  # [s] planning time limit (default: 30 s)
 MAX_URDF_LINKS = 1000  # [-] links (and joints) of a URDF (the shipped variants: under 10)
+MAX_INPUT_BYTES = 2**30  # [bytes] a file read as input: scenario, URDF, CSV, ULog
 MAX_SEED = 2**32 - 1  # [-] OMPL's and numpy's seeds are 32-bit
 PITCH_LIMIT_BELOW = math.pi / 2  # [rad] a pitch limit must be below it (planners.VehicleLimits)
 
@@ -80,5 +81,7 @@ LIMITS: dict[str, Limit] = {
                         "parsed"),
     "pitch limit": Limit(PITCH_LIMIT_BELOW, "rad", "(exclusive) the URDF's `<uav> pitch_limit`; "
                          "[uav] pitch_limit is at most 1.5"),
+    "input files": Limit(MAX_INPUT_BYTES, "bytes", "size of a scenario, URDF, CSV or ULog "
+                         "read (a regular file: not a folder, pipe or device)"),
     "seed": Limit(MAX_SEED, "", "seed, and --seed on the command line"),
 }

@@ -34,8 +34,9 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import ArrayLike, NDArray
 
+from uavarm._io import input_problem
 from uavarm.errors import ModelError, UnreachableError
-from uavarm.limits import PITCH_LIMIT_BELOW
+from uavarm.limits import MAX_INPUT_BYTES, PITCH_LIMIT_BELOW
 from uavarm.urdf_tree import UrdfTree, parse_urdf
 
 GRAVITY = 9.81  # [m/s^2] magnitude, along -z
@@ -377,6 +378,8 @@ class AerialManipulator:
                   lock: Mapping[str, float] | None = None) -> AerialManipulator:
         """Load a URDF file. See the class docstring for what is accepted and raised."""
         p = Path(path)
+        if (why := input_problem(p, MAX_INPUT_BYTES)) and p.exists() and not p.is_dir():
+            raise ModelError(f"{p}: {why}")
         try:
             text = p.read_text(encoding="utf-8")
         except FileNotFoundError:

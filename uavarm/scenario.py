@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from uavarm import limits as L
-from uavarm._io import safe_stem, unsafe_name
+from uavarm._io import input_problem, safe_stem, unsafe_name
 from uavarm.errors import ScenarioError, UavarmError
 
 SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
@@ -784,6 +784,8 @@ def load_scenario(spec: str | os.PathLike[str] | None = None) -> Scenario:
         if not path.suffix == ".toml" and not path.exists():
             raise ScenarioError(f"scenario {s!r} is neither a file nor an embedded scenario "
                                 f"({', '.join(embedded)})")
+    if why := input_problem(path, L.MAX_INPUT_BYTES):
+        raise ScenarioError(f"{path}: {why}")
     try:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:

@@ -16,8 +16,9 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from uavarm._io import input_problem
 from uavarm.errors import TargetError
-from uavarm.limits import MAX_TARGET_SAMPLES
+from uavarm.limits import MAX_INPUT_BYTES, MAX_TARGET_SAMPLES
 
 KINDS = ("line", "arc", "polyline", "csv")
 
@@ -189,6 +190,8 @@ def from_csv(path: str | os.PathLike[str], dt: float | None = None) -> Target:
         not increasing, fewer than two rows.
     """
     p = Path(path)
+    if why := input_problem(p, MAX_INPUT_BYTES):
+        raise TargetError(f"{p}: {why}")
     try:
         with p.open(newline="", encoding="utf-8") as fh:
             reader = csv.DictReader(fh)
