@@ -365,3 +365,10 @@ def test_a_target_csv_that_is_a_device_is_refused(tmp_path, capsys):
     path = tmp_path / "s.toml"
     path.write_text(text)
     refused(capsys, ["plan", str(path), "--quiet"], "not a regular file")
+
+
+def test_a_lock_on_a_urdf_where_a_joint_is_named_like_a_link_is_one_line(tmp_path, capsys):
+    """Found by the CLI fuzz: Pinocchio cannot reduce such a model (two frames 'body')."""
+    path = tmp_path / "clash.urdf"
+    path.write_text(URDF_2LINK.replace('<joint name="base_x"', '<joint name="body"', 1))
+    refused(capsys, ["info", str(path), "--lock", "elbow=0"], "clash.urdf", "'body'")

@@ -187,7 +187,14 @@ class AerialManipulator:
             detail = lines[0].removeprefix("Error:").strip() if lines else exc_text
             raise ModelError(f"{src}: Pinocchio cannot load it: {detail}")
         if lock:
-            model = self._reduce(model, lock)
+            try:
+                model = self._reduce(model, lock)
+            except (ValueError, RuntimeError) as exc:  # Pinocchio's, e.g. a frame name twice
+                detail = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+                clash = sorted(set(tree.links) & set(tree.joints))
+                hint = f" (the name {clash[0]!r} is both a link and a joint)" if clash else ""
+                raise ModelError(f"{src}: Pinocchio cannot lock {', '.join(sorted(lock))}: "
+                                 f"{detail}{hint}") from None
         model.gravity.linear = np.array([0.0, 0.0, -GRAVITY])
         self.model = model
         self.data = model.createData()
