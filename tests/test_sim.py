@@ -281,7 +281,7 @@ def test_prescribed_mode_is_the_arm_only_dynamics_for_any_arm(n):
 
 @pytest.mark.parametrize("n", [1, 3, 5])
 def test_free_mode_conserves_momentum_for_any_arm(n):
-    robot = _arm(n, pitch_limit=3.0)  # the light body pitches far: no pitch event
+    robot = _arm(n, pitch_limit=1.5)  # the light body pitches far: no pitch event
     robot.model.gravity.linear = np.zeros(3)  # this test's own copy of the model
     base = BaseTrajectory.from_waypoints([0.0, 1.0], [[0.0, 1.5], [0.2, 1.5]], LIMITS,
                                          check=False, v_start=(0.2, 0.0), v_end=(0.2, 0.0))
