@@ -372,3 +372,28 @@ def test_a_lock_on_a_urdf_where_a_joint_is_named_like_a_link_is_one_line(tmp_pat
     path = tmp_path / "clash.urdf"
     path.write_text(URDF_2LINK.replace('<joint name="base_x"', '<joint name="body"', 1))
     refused(capsys, ["info", str(path), "--lock", "elbow=0"], "clash.urdf", "'body'")
+
+
+# --------------------------------------------------------------------------- studies and reruns
+def test_a_finished_training_is_refused_before_any_planning(tmp_path, capsys, monkeypatch):
+    import uavarm.planning as planning
+
+    def no_planning(*a, **k):
+        raise AssertionError("planned before the checkpoint check")
+
+    monkeypatch.setattr(planning, "plan_scenario", no_planning)
+    (tmp_path / "o").mkdir()
+    (tmp_path / "o" / "checkpoint.npz").write_bytes(b"a finished run's checkpoint")
+    refused(capsys, ["train", "--quiet", "--out", str(tmp_path / "o")], "checkpoint exists")
+
+
+def test_a_sweep_whose_cell_fails_exits_1_and_says_so(tmp_path, capsys, monkeypatch):
+    import uavarm.control.qlearning.sweep as sweep
+
+    def cell_fails(*a, **k):
+        raise RuntimeError("worker died")
+
+    monkeypatch.setattr(sweep, "run_sweep", cell_fails)
+    assert main(["sweep", "--quiet", "--base", str(PLAN_CSV), "--workers", "1"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "cell failed" in err[0] and "worker died" in err[0]

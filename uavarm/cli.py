@@ -314,17 +314,17 @@ def cmd_train(args: argparse.Namespace) -> int:
 
     if args.checkpoint_every is not None and args.checkpoint_every <= 0:
         raise LearningError(f"--checkpoint-every must be > 0, got {args.checkpoint_every}")
-    scenario, robot, target, base = _learning_inputs(args)
-    spec = scenario.learning
-    settings = _learn_settings(args, spec)
-    seed = scenario.seed if args.seed is None else args.seed
-    out = check_output_dir(args.out if args.out else
-                           output_path("runs", scenario.name, "train"))
+    named = _scenario(args)  # where the run goes, and whether one is there, before planning
+    out = check_output_dir(args.out if args.out else output_path("runs", named.name, "train"))
     ckpt = Path(args.checkpoint) if args.checkpoint else out / "checkpoint.npz"
     resume = load_checkpoint(ckpt) if args.resume else None
     if resume is None and ckpt.exists() and not args.force:
         raise UavarmError(f"{ckpt}: a checkpoint exists; pass --resume to continue it or "
                           f"--force to start over")
+    scenario, robot, target, base = _learning_inputs(args)
+    spec = scenario.learning
+    settings = _learn_settings(args, spec)
+    seed = scenario.seed if args.seed is None else args.seed
     import time
 
     began = time.perf_counter()
@@ -385,10 +385,17 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
     mode = "ours" if args.ours else args.mode
     scenario, _robot, _target, base = _learning_inputs(args)
-    result = run_sweep(scenario, base, seeds=args.seeds, workers=args.workers,
-                       episodes=args.episodes, modes=MODES if mode == "both" else (mode,),
-                       initial_q=args.initial_q, eval_every=args.eval_every,
-                       progress=sys.stderr.isatty() and not args.json and not args.quiet)
+    try:
+        result = run_sweep(scenario, base, seeds=args.seeds, workers=args.workers,
+                           episodes=args.episodes, modes=MODES if mode == "both" else (mode,),
+                           initial_q=args.initial_q, eval_every=args.eval_every,
+                           progress=sys.stderr.isatty() and not args.json and not args.quiet)
+    except USER_ERRORS:
+        raise
+    except Exception as exc:  # a cell that could not run: the study is incomplete
+        print(f"uavarm: error: Table I incomplete, a cell failed: {type(exc).__name__}: "
+              f"{_one_line(exc)}", file=sys.stderr)
+        return 1
     if args.json:
         print(dumps(result.as_dict()))
     else:
