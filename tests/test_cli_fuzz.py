@@ -1,4 +1,4 @@
-"""A fuzz of the command line: scenario TOMLs, URDFs, base-trajectory CSVs and option values
+"""A fuzz of the command line: scenario TOMLs, URDFs, base-trajectory CSVs, PX4 logs and options
 around valid ones (boundary, huge, tiny, negative, NaN, inf, wrong type, missing, unknown,
 truncated), each run through the real entry point :func:`uavarm.cli.main` under a time limit.
 
@@ -35,7 +35,7 @@ DEEP = os.environ.get("UAVARM_FUZZ", "") == "deep"
 TIME_LIMIT = 90  # [s] per case: more is a hang
 # cases per test: (CI, deep)
 EXAMPLES = {"info": (80, 1500), "urdf": (40, 800), "plan": (25, 500), "track": (40, 900),
-            "train": (30, 700), "options": (60, 1000)}
+            "train": (30, 700), "options": (60, 1000), "ulog": (15, 300)}
 
 #: The task every case starts from: a 1 s line, a short planner budget, a small Q-table.
 TINY = {
@@ -240,8 +240,10 @@ class _Hang(BaseException):
 STATS: dict[str, dict] = {}
 
 
-def run_case(verb: str, argv: list[str], files: dict[str, str]) -> None:
-    """Run ``uavarm argv`` in a fresh folder holding ``files``; check the exit contract."""
+def run_case(verb: str, argv: list[str], files: dict[str, str],
+             binary: dict[str, bytes] | None = None) -> None:
+    """Run ``uavarm argv`` in a fresh folder holding ``files`` (text) and ``binary``; check the
+    exit contract."""
     stats = STATS.setdefault(verb, {"cases": 0, "exit": {}, "slowest_s": 0.0, "hangs": 0,
                                     "tracebacks": 0})
     stats["cases"] += 1
@@ -259,6 +261,8 @@ def run_case(verb: str, argv: list[str], files: dict[str, str]) -> None:
         os.chdir(work)
         for name, text in files.items():
             Path(name).write_text(text)
+        for name, data in (binary or {}).items():
+            Path(name).write_bytes(data)
         with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
             code = main(argv)
     except _Hang:
@@ -362,6 +366,32 @@ def test_fuzz_train(sc, base, opts, flags):
     argv = ["train", "s.toml", "--quiet", "--base", "b.csv", "--out", "o", "--episodes",
             "20"] + flags + [f"{k}={v}" for k, v in opts]
     run_case("train", argv, {"s.toml": sc, "b.csv": base})
+
+
+ULOG = (ROOT / "tests" / "data" / "px4" / "pyulog_sample_2016_sitl_mission.ulg").read_bytes()
+
+
+@st.composite
+def ulog_bytes(draw) -> bytes:
+    """The sample PX4 log, cut short, with bytes changed, or both."""
+    data = bytearray(ULOG)
+    kind = draw(st.sampled_from(["same", "cut", "flip", "flip", "both", "empty"]))
+    if kind in ("flip", "both"):
+        for _ in range(draw(st.integers(1, 50))):
+            data[draw(st.integers(0, len(data) - 1))] = draw(st.integers(0, 255))
+    if kind in ("cut", "both"):
+        data = data[:draw(st.integers(0, len(data)))]
+    return bytes(data) if kind != "empty" else b""
+
+
+@_profile("ulog")
+@given(log=ulog_bytes(), start=st.none() | _opt_value(), heading=st.none() | _opt_value())
+def test_fuzz_track_on_a_flight_log(log, start, heading):
+    argv = ["track", "s.toml", "--quiet", "--base-trajectory", "b.ulg", "--controller",
+            "baseline"]
+    argv += [f"--log-start={start}"] if start is not None else []
+    argv += [f"--log-heading={heading}"] if heading is not None else []
+    run_case("ulog", argv, {"s.toml": to_toml(TINY)}, {"b.ulg": log})
 
 
 _VERBS = {
