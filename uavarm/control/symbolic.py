@@ -8,7 +8,8 @@ a planar recursive Newton-Euler pass (RNEA) gives the generalised forces of any 
 matrix is its exact derivative with respect to the accelerations (RNEA is linear in them), the
 bias forces its value at zero acceleration, and the arm's forward dynamics a small linear solve.
 No equation is typed in from a paper; a test proves every function equal to Pinocchio's CRBA,
-non-linear effects, ABA and kinematics to 1e-9 on random states of every URDF variant.
+non-linear effects, ABA and kinematics to 1e-9 on random states of every shipped URDF and of
+generated arms of 1, 4 and 5 joints (``tests/test_symbolic.py``: one test case per robot).
 
 Rotation convention (as in :mod:`uavarm.model`): a rotation by theta about +y maps (x, z) to
 (x cos theta + z sin theta, -x sin theta + z cos theta).
