@@ -66,7 +66,7 @@ from planners.errors import (
 from planners.obstacles import BoxObstacle, CircleObstacle
 from planners.smoothing import smooth_path
 from planners.trajectory import BaseTrajectory, VehicleLimits
-from planners.ttc import min_ttc
+from planners.ttc import ttc
 
 __all__ = [
     "ALGORITHMS",
@@ -132,7 +132,7 @@ class PlannerSettings:
     algorithm: str = "RRTstar"  # one of ALGORITHMS
     iterations: int | None = 1500  # planner iterations; None: time-limited only
     max_iterations: int | None = None  # without an exact solution, go on up to this many
-    time_limit: float | None = 30.0  # [s] safety net; None: iteration-limited only
+    time_limit: float | None = 30.0  # [s] safety net on the search's CPU time; None: none
     ttc_min: float = 1.5  # [s] motions with a smaller TTC are invalid
     ttc_weight: float = 1.0  # [m] weight of the TTC risk integral in the cost
     ttc_ref: float = 5.0  # [s] TTCs above this carry no risk
@@ -282,6 +282,7 @@ def evaluate_motion(
     settings: PlannerSettings,
     obstacle_speed: float = 0.0,
     course_changes: NDArray | None = None,
+    exact_ttc: bool = True,
 ) -> MotionEvaluation:
     """Check the straight motion from (``p1``, ``t1``) to (``p2``, ``t2``) and price its risk.
 
@@ -298,6 +299,9 @@ def evaluate_motion(
         displacement per sub-step is at most ``settings.resolution``.
     course_changes
         Times [s] at which an obstacle changes velocity (added as extra sub-steps).
+    exact_ttc
+        False: skip the TTC of obstacles too far to matter (the same validity and risk; the
+        search uses this), so ``min_ttc`` may read ``inf``.
 
     Returns
     -------
@@ -321,17 +325,32 @@ def evaluate_motion(
     ts = t1 + s * dt
     pts = np.asarray(p1, dtype=float) + np.outer(s, d)
     vel = np.broadcast_to(d / dt, pts.shape)
-    return _check_samples(ts, pts, vel, length, region, obstacles, settings)
+    return _check_samples(ts, pts, vel, length, region, obstacles, settings, exact_ttc)
 
 
-def _check_samples(ts, pts, vel, length, region, obstacles, settings) -> MotionEvaluation:
+def _check_samples(ts, pts, vel, length, region, obstacles, settings,
+                   exact_ttc: bool = True) -> MotionEvaluation:
     """Clearance, TTC and region checks of a motion given by its sub-steps (times, positions
-    and velocities), and its TTC risk integral."""
-    clear = state_clearance(ts, pts, obstacles, settings.uav_radius)
+    and velocities), and its TTC risk integral.
+
+    With ``exact_ttc`` False (the search's hot path) an obstacle is left out of the TTC when
+    its gap exceeds, at every sub-step, what the relative speed closes in
+    max(ttc_ref, ttc_min): its TTC is then longer than both, so it changes neither the
+    validity nor the risk, only the reported ``min_ttc``, which may then read ``inf``."""
+    r = settings.uav_radius
+    gaps = [obs.signed_distance(ts, pts) - r for obs in obstacles]
+    clear = np.min(gaps, axis=0) if gaps else np.full(ts.shape, np.inf)
     min_clear = float(np.min(clear))
     if min_clear <= 0.0:
         return MotionEvaluation(False, "collision", length, math.inf, math.inf, min_clear)
-    tau = min_ttc(pts, vel, settings.uav_radius, obstacles, ts)
+    horizon = max(settings.ttc_ref, settings.ttc_min)
+    tau = np.full(ts.shape, np.inf)
+    for obs, gap in zip(obstacles, gaps, strict=True):
+        if not exact_ttc:
+            rel = vel - obs.velocity(ts)
+            if np.all(gap > np.hypot(rel[:, 0], rel[:, 1]) * horizon):
+                continue
+        tau = np.minimum(tau, ttc(pts, vel, r, obs, ts))
     worst = float(np.min(tau))
     if worst < settings.ttc_min:
         return MotionEvaluation(False, "ttc", length, math.inf, worst, min_clear)
@@ -371,6 +390,7 @@ def anchored_motion(
     settings: PlannerSettings,
     obstacle_speed: float = 0.0,
     course_changes: NDArray | None = None,
+    exact_ttc: bool = True,
 ) -> MotionEvaluation:
     """Check a motion that is straight in the region's moving frame.
 
@@ -400,7 +420,7 @@ def anchored_motion(
     if float(np.max(np.hypot(seg_v[:, 0], seg_v[:, 1]))) > settings.vmax * (1.0 + 1e-9):
         return MotionEvaluation(False, "too fast", length, math.inf, math.inf, math.inf)
     vel = np.vstack([seg_v, seg_v[-1:]])  # each sub-step's outgoing velocity
-    return _check_samples(ts, pts, vel, length, region, obstacles, settings)
+    return _check_samples(ts, pts, vel, length, region, obstacles, settings, exact_ttc)
 
 
 @dataclass(frozen=True)
@@ -783,7 +803,7 @@ def _solve(region, start, obstacles, settings, accept):
                 cache.clear()
             ev = check(
                 np.array(key[0:2]), key[2], np.array(key[3:5]), key[5],
-                region, obstacles, settings, speed, changes,
+                region, obstacles, settings, speed, changes, exact_ttc=False,
             )  # fmt: skip
             cache[key] = ev
         return ev
@@ -874,7 +894,9 @@ def _solve(region, start, obstacles, settings, accept):
             planner.setGoalBias(settings.goal_bias)
         return planner
 
-    deadline = None if settings.time_limit is None else time.monotonic() + settings.time_limit
+    # the safety net counts this process's CPU time: on a loaded machine a wall-clock limit cut
+    # searches short at a third of their iterations, and so made the plan depend on the load
+    deadline = None if settings.time_limit is None else time.process_time() + settings.time_limit
     budget = {"n": settings.iterations}
     counter = itertools.count(1)
     current = {"planner": None, "costs": {}}
@@ -897,10 +919,10 @@ def _solve(region, start, obstacles, settings, accept):
             return True
         if settled(n):
             return True
-        return deadline is not None and time.monotonic() > deadline
+        return deadline is not None and time.process_time() > deadline
 
     def in_time() -> bool:
-        return deadline is None or time.monotonic() < deadline
+        return deadline is None or time.process_time() < deadline
 
     began = time.perf_counter()
     iterations, failures, rejected = 0, 0, False
