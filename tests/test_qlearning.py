@@ -216,12 +216,18 @@ def test_paper_mode_starts_from_zero_and_differs_from_the_warm_start(default_tas
     assert zero.return_gap_pct > 5.0
 
 
-def test_our_settings_come_within_5_percent_of_the_optimum(default_task):
+def test_our_learner_from_zero_comes_within_1_percent_of_the_optimum(default_task):
+    """Our default learner, from Q = 0, within 1 % of the DP return by 15,000 episodes for every
+    seed, and staying there; the paper's learner does not get there."""
     sc, robot, tgt, base, mdp = default_task
-    for init in ("lookahead", "zero"):  # also from scratch
-        settings = LearnSettings.from_spec(sc.learning, initial_q=init)
-        rep = train_tracking(robot, tgt, base, mdp.spec, settings, 0, mdp=mdp, dynamics=False)
-        assert rep.return_gap_pct <= 5.0 and rep.greedy.metrics.rmse_m <= 0.03, init
+    settings = LearnSettings.from_spec(sc.learning)
+    assert settings.initial_q == "zero" and settings.episodes == 15000
+    for seed in range(3):
+        rep = train_tracking(robot, tgt, base, mdp.spec, settings, seed, mdp=mdp,
+                             dynamics=False)
+        n1 = rep.episodes_within(1.0)
+        assert n1 is not None and n1 <= 15000, seed
+        assert rep.return_gap_pct <= 1.0 and rep.greedy.metrics.rmse_m <= 0.016, seed
         assert rep.greedy.discounted_return <= rep.dp.start_return + 1e-9
 
 
@@ -340,7 +346,7 @@ def test_corrupt_and_mismatched_checkpoints(small, tmp_path):
     state = load_checkpoint(good)
     with pytest.raises(CheckpointError, match="written with seed 1, this run has 2"):
         check_resumable(state, mdp, st, 2)
-    with pytest.raises(CheckpointError, match="written with learning_rate = 0.1"):
+    with pytest.raises(CheckpointError, match="written with learning_rate = 1.0"):
         check_resumable(state, mdp, replace(st, learning_rate=0.2), 1)
     other_mdp = build_mdp(*small[:3], MdpSpec(bins=13))
     with pytest.raises(CheckpointError, match="written for another MDP"):

@@ -143,7 +143,7 @@ def test_corrupt_or_mismatched_checkpoint_is_not_overwritten(task, capsys):
     for flags, pattern in ((("--seed", "1"), "written with seed 9, this run has 1"),
                            (("--seed", "9", "--bins", "13"), "written for another MDP"),
                            (("--seed", "9", "--learning-rate", "0.3"),
-                            "written with learning_rate = 0.1")):
+                            "written with learning_rate = 1.0")):
         code, _, err = run(capsys, "train", sc, "--base", csv, "--out", str(out_dir),
                            "--resume", "--checkpoint-every", "50", *flags)
         assert code == 2 and pattern in err, err

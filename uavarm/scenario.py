@@ -132,8 +132,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
     },
     "learning": {
         "episodes": Key("int", 15000, "Q-learning episodes", minimum=1),
-        "learning_rate": Key("float", 0.1, "Q-learning step size, in (0, 1]", above=0.0,
-                             maximum=1.0),
+        "learning_rate": Key("float", 1.0, "Q-learning step size, in (0, 1] (the paper: 0.1)",
+                             above=0.0, maximum=1.0),
         "discount": Key("float", 0.9, "discount factor, in [0, 1]", minimum=0.0, maximum=1.0),
         "bins": Key("int", 51, "angle bins per arm joint, spread evenly over its limits",
                     minimum=2),
@@ -143,14 +143,14 @@ SCHEMA: dict[str, dict[str, Key]] = {
                             "10 exp(-d/s), 10 exp(-d^2/2s^2) or 10 max(0, 1 - d/s)",
                             choices=("exponential", "gaussian", "linear")),
         "reward_scale": Key("float", 0.1, "the scale s of the reward shape", "m", above=0.0),
-        "epsilon_start": Key("float", 0.5, "exploration rate of the first episode, in [0, 1]",
+        "epsilon_start": Key("float", 1.0, "exploration rate of the first episode, in [0, 1]",
                              minimum=0.0, maximum=1.0),
         "epsilon_end": Key("float", 0.01, "exploration rate of the last episode, in [0, 1]",
                            minimum=0.0, maximum=1.0),
         "epsilon_schedule": Key("str", "exponential", "how the exploration rate goes from start "
                                 "to end over the episodes",
                                 choices=("constant", "linear", "exponential")),
-        "learning_rate_schedule": Key("str", "harmonic", "constant: the learning rate; "
+        "learning_rate_schedule": Key("str", "constant", "constant: the learning rate; "
                                       "harmonic: max(learning rate, 1 / visits of (s, a))",
                                       choices=("constant", "harmonic")),
         "update_order": Key("str", "backward", "forward: update at each step (the paper); "

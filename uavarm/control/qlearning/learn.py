@@ -7,16 +7,27 @@ episodes, learning rate 0.1 and discount 0.9; the rest is ours to choose:
 =====================  =========================  ============================================
 setting                paper mode                 ours (the ``[learning]`` defaults), and why
 =====================  =========================  ============================================
-learning rate          0.1, constant              harmonic: ``max(0.1, 1/n)`` at the n-th visit
-                                                  of (k, s, a). Transitions are deterministic,
-                                                  so a first visit may take the whole target;
-                                                  the floor keeps the paper's rate afterwards.
+learning rate          0.1, constant              1.0, constant. Transitions and rewards are
+                                                  deterministic, so the target
+                                                  ``r + gamma max Q'`` carries no noise to
+                                                  average: each update takes it whole. From
+                                                  Q = 0 with rewards >= 0 every entry is then
+                                                  a lower bound of the optimum's that only
+                                                  rises (``harmonic``, ``max(rate, 1/n)``, is
+                                                  for noisy targets).
 update order           forward (at each step)     backward: each episode is replayed from its
                                                   end, so one episode carries the rewards back
                                                   along its whole path.
-exploration            epsilon 0.1, constant      epsilon 0.5 -> 0.01, exponential decay.
+exploration            epsilon 0.1, constant      epsilon 1.0 -> 0.01, exponential decay: a
+                                                  zero start knows nothing, so the first
+                                                  episodes explore at random.
 initial Q              zero                       zero
 =====================  =========================  ============================================
+
+On the default scenario this comes within 1 % of the DP return, and stays there, after a median
+of about 1,500 episodes (every seed tried within 15,000); the paper's learner, from the same
+start, does not (Table I, :mod:`.sweep`). The rate 1 and the exploration were chosen for a
+deterministic MDP, not tuned to the paper's figures.
 
 The paper states no initial Q, so both modes start from zero. ``initial_q = "lookahead"`` is a
 model-based warm start of ours, not part of the paper's algorithm: each Q(k, s, a) starts at the
