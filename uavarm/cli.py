@@ -662,7 +662,8 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--seed", type=_seed, help="planner seed (default: the scenario's)")
     pl.add_argument("--planner", help="OMPL planner: RRTstar, RRTConnect, RRT, BITstar, AORRTC")
     pl.add_argument("--out", help="output folder (default: runs/<scenario>/plan)")
-    pl.add_argument("--home", nargs=3, type=float, default=None, metavar=("LAT", "LON", "ALT"),
+    pl.add_argument("--home", nargs=3, type=_finite_float, default=None,
+                    metavar=("LAT", "LON", "ALT"),
                     help="home of the exported mission: latitude [deg], longitude [deg], "
                          "altitude AMSL [m] (default: PX4 SITL's home)")
     pl.add_argument("--heading", type=_finite_float, default=0.0, metavar="DEG",
