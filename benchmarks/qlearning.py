@@ -4,14 +4,17 @@ Prints one JSON object. On the default scenario (the base trajectory planned, or
 ``--base``), both loops run side by side in this process on the same tables and the same random
 draws: the plain-Python reference for ``--python-episodes`` episodes (checked to give the very
 same Q-table as the compiled loop on those episodes), the compiled loop for the full run with
-our settings and with the paper's. Figures: Q updates per second of each, their ratio, the
+our settings and with the paper's. The reference runs windows of the run (its first episodes,
+the middle, the end, each from the compiled run's state there), so both loops are also timed on
+the very same episodes (``speedup_same_episodes``). Figures: Q updates per second of each, their
+ratio, the
 compile (or cache-load) time of the first call, kept out of every rate, the MDP build and DP
 times, and the learner's and the optimum's tracking figures. ``--urdf`` puts another arm on the
 scenario and ``--bins`` another discretisation; the output then also gives the bytes of the
 run's tables, those of the ``--sizes`` bins, and the largest bins within the memory budget.
 
     uv run python benchmarks/qlearning.py [SCENARIO] [--base CSV] [--python-episodes N]
-        [--urdf NAME_OR_FILE] [--bins B] [--sizes B ...]
+        [--urdf NAME_OR_FILE] [--bins B] [--sizes B ...] [--cache-bins B ...]
 """
 
 from __future__ import annotations
@@ -86,34 +89,73 @@ def python_episodes(q, visits, mask, reward, offsets, start, alpha, harmonic, ga
     return updates
 
 
-def side_by_side(mdp, settings: LearnSettings, episodes: int, seed: int, repeat: int) -> dict:
-    """The plain-Python loop on the first ``episodes`` episodes of a run (best of ``repeat``),
-    and whether the compiled loop gives the same tables on them."""
+def _window_inputs(mdp, settings: LearnSettings, start: int, episodes: int, seed: int):
+    """The state after ``start`` episodes of the compiled run and the draws of the next
+    ``episodes``: what both loops then run from."""
     from uavarm.control.qlearning import initial_state
 
-    st = initial_state(mdp, settings, seed)
-    rng = np.random.Generator(np.random.PCG64(seed))
-    K = mdp.n_steps
-    u = rng.random((episodes, K))
-    eps = settings.epsilon(np.arange(episodes))
-    args = (mdp.reward, mdp.offsets, mdp.start, settings.learning_rate,
-            settings.learning_rate_schedule == "harmonic", settings.discount, eps, u,
-            settings.update_order == "backward")
-    times = []
-    for _ in range(repeat):
-        qp, vp = st.q.copy(), st.visits.copy()
-        t0 = time.perf_counter()
-        n_py = python_episodes(qp, vp, mdp.mask, *args)
-        times.append(time.perf_counter() - t0)
-    t_py = min(times)
-    qn, vn = st.q.copy(), st.visits.copy()
-    n_nb = _kernels.run_episodes(qn, vn, _kernels.allowed_bits(mdp.mask), *args,
-                                 np.empty(episodes))
-    return {"episodes": episodes, "repeats": repeat, "python_updates": n_py,
-            "python_seconds_best": t_py, "python_seconds_median": float(np.median(times)),
-            "python_updates_per_second": n_py / t_py,
+    st = (initial_state(mdp, settings, seed) if start == 0
+          else train(mdp, settings, seed, stop_after=start).state)
+    rng = np.random.Generator(np.random.PCG64())
+    rng.bit_generator.state = st.rng_state
+    u = rng.random((episodes, mdp.n_steps))
+    eps = settings.epsilon(np.arange(start, start + episodes))
+    return st, u, eps
+
+
+def side_by_side(mdp, settings: LearnSettings, episodes: int, seed: int, repeat: int,
+                 starts: tuple[int, ...]) -> dict:
+    """Both loops on the same ``episodes`` episodes, from the state of the run after each of
+    ``starts`` (best of ``repeat``): their rates, their ratio, and whether they give the same
+    tables. Windows through the run see its mix of exploring and greedy steps (the first
+    episodes explore most with our schedule)."""
+    def args_of(eps, u):
+        return (mdp.reward, mdp.offsets, mdp.start, settings.learning_rate,
+                settings.learning_rate_schedule == "harmonic", settings.discount, eps, u,
+                settings.update_order == "backward")
+
+    allowed = _kernels.allowed_bits(mdp.mask)
+    windows = []
+    for start in starts:
+        st, u, eps = _window_inputs(mdp, settings, start, episodes, seed)
+        args = args_of(eps, u)
+        t_py, t_nb = [], []
+        for _ in range(repeat):
+            qp, vp = st.q.copy(), st.visits.copy()
+            t0 = time.perf_counter()
+            n_py = python_episodes(qp, vp, mdp.mask, *args)
+            t_py.append(time.perf_counter() - t0)
+            qn, vn = st.q.copy(), st.visits.copy()
+            t0 = time.perf_counter()
+            n_nb = _kernels.run_episodes(qn, vn, allowed, *args, np.empty(episodes))
+            t_nb.append(time.perf_counter() - t0)
+        windows.append({
+            "start_episode": start, "episodes": episodes, "updates": n_py,
+            "python_updates_per_second": n_py / min(t_py),
+            "compiled_updates_per_second": n_nb / min(t_nb),
+            "speedup": min(t_py) / min(t_nb) * n_nb / n_py,
             "same_q_table": bool(np.array_equal(qp, qn) and np.array_equal(vp, vn)
-                                 and n_py == n_nb)}
+                                 and n_py == n_nb)})
+    py = [w["python_updates_per_second"] for w in windows]
+    return {"windows": windows, "repeats": repeat,
+            "python_updates_per_second": float(np.mean(py)),
+            "speedup_same_episodes_mean": float(np.mean([w["speedup"] for w in windows])),
+            "same_q_table": all(w["same_q_table"] for w in windows)}
+
+
+def cache_probe(robot, target, base, spec, settings: LearnSettings, seed: int,
+                bins: tuple[int, ...]) -> list[dict]:
+    """Compiled updates per second of the same learner on grids of other sizes: the Q-table's
+    bytes against the caches show whether memory bounds the loop (a row of Q, 8 A bytes, is
+    read on every step and rarely in cache once the table is tens of MB)."""
+    out = []
+    for b in bins:
+        mdp = build_mdp(robot, target, base, MdpSpec.from_spec(spec, bins=b))
+        res = min((train(mdp, settings, seed) for _ in range(2)), key=lambda r: r.train_seconds)
+        out.append({"bins": b, "q_table_bytes": int(mdp.n_steps * mdp.n_states * mdp.n_actions
+                                                    * 8),
+                    "updates_per_second": res.updates_per_second})
+    return out
 
 
 def main() -> None:
@@ -128,6 +170,9 @@ def main() -> None:
     ap.add_argument("--bins", type=int, help="angle bins per joint (default: the scenario's)")
     ap.add_argument("--sizes", type=int, nargs="*", default=[],
                     help="also give the table bytes of these bins")
+    ap.add_argument("--cache-bins", type=int, nargs="*", default=[],
+                    help="also time our learner on grids of these bins (Q-table bytes against "
+                         "the caches)")
     args = ap.parse_args()
 
     sc = load_scenario(args.scenario)
@@ -166,7 +211,9 @@ def main() -> None:
            "runs": {}}
     for name, settings in (("ours", LearnSettings.from_spec(sc.learning)),
                            ("paper", LearnSettings(**paper_learning()))):
-        ref = side_by_side(mdp, settings, args.python_episodes, args.seed, args.repeat)
+        E = settings.episodes
+        starts = tuple(sorted({0, E // 2, max(0, E - args.python_episodes)}))
+        ref = side_by_side(mdp, settings, args.python_episodes, args.seed, args.repeat, starts)
         runs = [train(mdp, settings, args.seed) for _ in range(args.repeat)]
         res = min(runs, key=lambda r: r.train_seconds)
         same = all(np.array_equal(r.q, runs[0].q) for r in runs)
@@ -180,6 +227,7 @@ def main() -> None:
             "updates": res.updates, "updates_per_second": res.updates_per_second,
             "python_reference": ref,
             "speedup_vs_python": res.updates_per_second / ref["python_updates_per_second"],
+            "speedup_same_episodes": ref["speedup_same_episodes_mean"],
             "rmse_m": f["rmse_m"], "avg_reward": f["avg_reward"], "return": f["return"],
             "dp_return": f["dp_return"], "dp_rmse_m": f["dp_rmse_m"],
             "dp_avg_reward": f["dp_avg_reward"], "return_gap_pct": f["return_gap_pct"],
@@ -188,6 +236,10 @@ def main() -> None:
                                                 "saturated_fraction", "departs_at_s")}
                          for k, v in f["dynamics"].items()},
         }
+    if args.cache_bins:
+        out["cache_probe_ours"] = cache_probe(robot, target, base, sc.learning,
+                                              LearnSettings.from_spec(sc.learning), args.seed,
+                                              tuple(args.cache_bins))
     print(json.dumps(out, indent=2))
 
 
