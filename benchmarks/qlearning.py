@@ -114,7 +114,6 @@ def side_by_side(mdp, settings: LearnSettings, episodes: int, seed: int, repeat:
                 settings.learning_rate_schedule == "harmonic", settings.discount, eps, u,
                 settings.update_order == "backward")
 
-    allowed = _kernels.allowed_bits(mdp.mask)
     windows = []
     for start in starts:
         st, u, eps = _window_inputs(mdp, settings, start, episodes, seed)
@@ -127,7 +126,7 @@ def side_by_side(mdp, settings: LearnSettings, episodes: int, seed: int, repeat:
             t_py.append(time.perf_counter() - t0)
             qn, vn = st.q.copy(), st.visits.copy()
             t0 = time.perf_counter()
-            n_nb = _kernels.run_episodes(qn, vn, allowed, *args, np.empty(episodes))
+            n_nb = _kernels.run_episodes(qn, vn, *args, np.empty(episodes))
             t_nb.append(time.perf_counter() - t0)
         windows.append({
             "start_episode": start, "episodes": episodes, "updates": n_py,

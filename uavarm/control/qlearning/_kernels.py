@@ -5,10 +5,11 @@ The loop is the only hot code: ``episodes * K`` updates of the paper's rule
 Randomness comes in as pre-drawn uniforms ``u (E, K)`` from the caller's
 ``numpy.random.Generator`` (one per step, drawn whether or not it is used), so the stream of an
 episode depends only on its index: chunking and resuming cannot change the result. Masked
-actions hold -inf in Q and a per-(k, s) bit set says which are allowed, so the hot loop reads no
-mask array. The bit set is one uint16 word for up to 16 actions (one and two joints) and
-``ceil(A / 32)`` uint32 words beyond (27, 81, 243 actions for three to five joints): bit
-``a & 31`` of word ``a >> 5``. numba compiles the loop once per word type.
+actions hold -inf in Q, so the episode loop reads no mask: the allowed actions of a row are its
+finite entries. The greedy evaluation (:func:`greedy_path`) reads a per-(k, s) bit set of the
+allowed actions instead: one uint16 word for up to 16 actions (one and two joints) and
+``ceil(A / 32)`` uint32 words beyond (27, 81, 243 actions for three to five joints), bit
+``a & 31`` of word ``a >> 5``; numba compiles it once per word type.
 """
 
 from __future__ import annotations
@@ -55,21 +56,15 @@ def _rate(visits, k, s, a, alpha, harmonic):
 
 
 @njit(cache=True, nogil=True)
-def _bit(allowed, k, s, a):
-    return (allowed[k, s, a >> 5] >> (a & 31)) & 1
-
-
-@njit(cache=True, nogil=True)
-def run_episodes(Q, visits, allowed, reward, offsets, start, alpha, harmonic, gamma, eps, u,
-                 backward, ep_reward):
+def run_episodes(Q, visits, reward, offsets, start, alpha, harmonic, gamma, eps, u, backward,
+                 ep_reward):
     """Run ``len(eps)`` epsilon-greedy episodes from ``start``, updating Q and visits in place.
 
     Parameters
     ----------
-    Q : float64 (K, S, A), -inf at masked actions; visits : uint16 (K, S, A), counted only
-        with the harmonic rate.
-    allowed : uint16 or uint32 (K, S, W), bit ``a & 31`` of word ``a >> 5`` set when action
-        a is allowed (:func:`allowed_bits`).
+    Q : float64 (K, S, A), -inf at masked actions and finite at allowed ones (so the allowed
+        actions of a row are its finite entries, and a row of -inf is a dead end); visits :
+        uint16 (K, S, A), counted only with the harmonic rate.
     reward : float64 (K + 1, S), the reward of arriving in s at k.
     offsets : int64 (A,), flat-state step of each action.
     eps : float64 (E,), exploration rate of each episode; u : float64 (E, K) in [0, 1): step k
@@ -87,12 +82,14 @@ def run_episodes(Q, visits, allowed, reward, offsets, start, alpha, harmonic, ga
     Notes
     -----
     Each row Q[k, s, :] on the path is scanned once: the scan of the next row gives both the
-    ``max Q'`` of the update and the next greedy action. In backward order only one entry of
+    ``max Q'`` of the update and the next greedy action, and says whether it is a dead end; an
+    exploring step reads the same row again, in cache. No mask is read: once the table is
+    larger than the caches, the loop is bound by fetching the rows it lands on (a row of Q and
+    a reward per update), not by arithmetic. In backward order only one entry of
     that row has changed since its scan, so its new maximum follows from the scan's best and
     second best without a second scan.
     """
     K, S, A = Q.shape
-    W = allowed.shape[2]
     path_s = np.empty(K, np.int64)
     path_a = np.empty(K, np.int64)
     path_r = np.empty(K, np.float64)
@@ -110,21 +107,18 @@ def run_episodes(Q, visits, allowed, reward, offsets, start, alpha, harmonic, ga
         nb_v[0] = best_v
         nb_2[0] = second_v
         for k in range(K):
-            any_ok = False
-            for i in range(W):
-                if allowed[k, s, i] != 0:
-                    any_ok = True
-            if not any_ok:
-                break  # dead end: the episode stops
+            if best_v == -np.inf:
+                break  # dead end (every action masked): the episode stops
             x = u[e, k]
             act = best_a
-            if x < ee:
+            if x < ee:  # the allowed actions are the finite entries of the row just scanned
                 n_ok = 0
                 for a in range(A):
-                    n_ok += _bit(allowed, k, s, a)
+                    if Q[k, s, a] > -np.inf:
+                        n_ok += 1
                 pick = int(x / ee * n_ok)
                 for a in range(A):
-                    if _bit(allowed, k, s, a):
+                    if Q[k, s, a] > -np.inf:
                         if pick == 0:
                             act = a
                             break
@@ -241,8 +235,8 @@ def warmup() -> float:
         out = np.zeros(1)
         for backward in (False, True):
             for harmonic in (False, True):
-                run_episodes(Q, visits, allowed, reward, offsets, 0, 0.5, harmonic, 0.9, eps,
-                             u, backward, out)
+                run_episodes(Q, visits, reward, offsets, 0, 0.5, harmonic, 0.9, eps, u,
+                             backward, out)
         greedy_path(Q, allowed, offsets, 0, np.empty(K + 1, np.int64))
     _WARM["seconds"] = time.perf_counter() - t0
     return _WARM["seconds"]

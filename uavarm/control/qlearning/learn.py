@@ -537,7 +537,7 @@ def train(mdp: ArmMdp, settings: LearnSettings, seed: int, *,
             u = rng.random((n, K))
             eps = settings.epsilon(np.arange(done, done + n))
             out = np.empty(n)
-            updates += _kernels.run_episodes(q, visits, allowed, reward, offsets, mdp.start,
+            updates += _kernels.run_episodes(q, visits, reward, offsets, mdp.start,
                                              settings.learning_rate, harmonic,
                                              settings.discount, eps, u, backward, out)
             t_train += time.perf_counter() - t0
