@@ -188,7 +188,7 @@ def learning_figure(bands, paper_reward: float | None = None,
         ax_gap.axhline(pct, color="0.4", ls=":", lw=0.8)
     ax_gap.set_yscale("log")
     ax_rmse.set_yscale("log")
-    ax_gap.set_ylabel("greedy return below the DP optimum [%]")
+    ax_gap.set_ylabel("greedy return below the DP optimum [%]\n(0 drawn at 0.001)")
     ax_rew.set_ylabel("mean step reward (max 10)")
     ax_rmse.set_ylabel("greedy RMSE [m]")
     for ax in axes:
