@@ -116,14 +116,16 @@ def test_sampled_workspace_holds_every_configuration_and_nothing_beyond_reach(n)
     ws = ArmWorkspace.from_robot(r, max_hover_moment=limit)
     rng = np.random.default_rng(22)
     q = rng.uniform(r.arm_lower, r.arm_upper, size=(4000, n))
-    q = q[np.abs(r.hover_pitch_moment(q)) <= limit]
+    held = np.abs(r.hover_pitch_moment(q)) <= limit
+    q = q[held]
     assert len(q) > 500
     assert ws.signed_distance(r.ee_in_body_batch(q)).min() > -0.01  # [m] about two cells
     ang = rng.uniform(0, 2 * np.pi, 500)
     beyond = r.mount + (r.reach + 0.02) * np.column_stack((np.cos(ang), np.sin(ang)))
     assert ws.signed_distance(beyond).max() < 0.0
-    # the moment limit removes configurations: W without it is larger
-    assert ArmWorkspace.from_robot(r).polygon.area > ws.polygon.area
+    # where the moment limit removes configurations, W without it is larger
+    if not held.all():
+        assert ArmWorkspace.from_robot(r).polygon.area > ws.polygon.area
 
 
 @pytest.mark.parametrize("elbow", ["positive", "negative"])

@@ -104,7 +104,6 @@ def _sampled_workspace(robot: AerialManipulator, max_moment: float | None, sampl
     k = max(1, int(math.ceil(gap / cell)))
     hit = ndimage.binary_closing(np.pad(hit, k), ndimage.generate_binary_structure(2, 1), k)[
         k:-k, k:-k]
-    hit = ndimage.binary_fill_holes(hit) if robot.n_arm == 1 else hit
     g = -r + cell * (np.arange(n_cells) + 0.5)
     gen = contourpy.contour_generator(g, g, np.pad(hit.T.astype(float), 1)[1:-1, 1:-1],
                                       fill_type=contourpy.FillType.OuterOffset)
