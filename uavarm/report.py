@@ -332,8 +332,9 @@ def _stage_three_joint(w: _Writer, ctx: dict, opts: ReportOptions) -> None:
     w.text(f"### The 3-joint arm on its own plan\n\nThe shipped `{THREE_JOINT}` (links 0.4, "
            f"0.3 and 0.2 m: the default's reach and arm mass over three joints) on the embedded "
            f"task `{sc.name}`, planned for its own arm; its Q-learner has {sc.learning.bins} "
-           f"bins per joint ({sc.learning.bins}³ states per step, against "
-           f"{w.scenario.learning.bins}² above), the MPC and the baseline work on the full "
+           f"bins per joint ({sc.learning.bins ** 3:,} states per step; "
+           f"{w.scenario.learning.bins ** w.scenario.load_robot().n_arm:,} above), the MPC "
+           f"and the baseline work on the full "
            f"joint space, and its IK takes the posture nearest the previous one. "
            f"`uavarm compare` runs every shipped variant on its task. Data: "
            f"[compare_three_joint.csv](compare_three_joint.csv).\n")
