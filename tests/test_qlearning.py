@@ -267,6 +267,17 @@ def test_a_curve_that_never_gets_there_says_so(small):
     res = train(mdp, LearnSettings(**paper_learning(50)), 0)
     c = res.state.curve
     assert len(c) == 51 and c.episodes_within(1.0, dp.start_return) is None
+    last = rollout_q(mdp, res.q, 0.9)  # complete or not, the curve scores it as the rollout
+    assert (c.greedy_return[-1], c.greedy_avg_reward[-1], c.greedy_rmse_m[-1]) == pytest.approx(
+        (last.discounted_return, last.metrics.avg_reward, last.metrics.rmse_m), rel=1e-12)
+    # a dead end after the first step: the missed samples count at the reach, reward 0
+    mdp_dead = replace(mdp, mask=mdp.mask.copy())
+    mdp_dead.mask[1] = False
+    cut = train(mdp_dead, LearnSettings(episodes=1, epsilon_start=0.5), 0).state.curve
+    short = rollout_q(mdp_dead, np.where(mdp_dead.mask, 0.0, -np.inf), 0.9)
+    assert not short.complete and short.states.size == 2
+    assert (cut.greedy_avg_reward[0], cut.greedy_rmse_m[0]) == pytest.approx(
+        (short.metrics.avg_reward, short.metrics.rmse_m), rel=1e-12)
 
 
 def test_tracked_dynamics_follow_the_grid(small):

@@ -5,11 +5,8 @@ The loop is the only hot code: ``episodes * K`` updates of the paper's rule
 Randomness comes in as pre-drawn uniforms ``u (E, K)`` from the caller's
 ``numpy.random.Generator`` (one per step, drawn whether or not it is used), so the stream of an
 episode depends only on its index: chunking and resuming cannot change the result. Masked
-actions hold -inf in Q, so the episode loop reads no mask: the allowed actions of a row are its
-finite entries. The greedy evaluation (:func:`greedy_path`) reads a per-(k, s) bit set of the
-allowed actions instead: one uint16 word for up to 16 actions (one and two joints) and
-``ceil(A / 32)`` uint32 words beyond (27, 81, 243 actions for three to five joints), bit
-``a & 31`` of word ``a >> 5``; numba compiles it once per word type.
+actions hold -inf in Q and allowed ones are finite, so neither loop reads a mask: the allowed
+actions of a row are its finite entries, and a row of -inf is a dead end.
 """
 
 from __future__ import annotations
@@ -160,48 +157,25 @@ def run_episodes(Q, visits, reward, offsets, start, alpha, harmonic, gamma, eps,
 
 
 @njit(cache=True, nogil=True)
-def greedy_path(Q, allowed, offsets, start, states):
+def greedy_path(Q, offsets, start, states):
     """Follow the greedy policy of Q from ``start`` without exploration (lowest index among
-    ties, as :func:`run_episodes`' greedy step) until the horizon or a dead end.
+    ties, as :func:`run_episodes`' greedy step) until the horizon or a dead end (a row of -inf).
 
     ``states`` : int64 (K + 1,), out: the states visited, from k = 0. Returns how many (K + 1
     when the path is complete). K row scans: about the cost of one episode.
     """
     K = Q.shape[0]
-    W = allowed.shape[2]
     s = start
     states[0] = s
     n = 1
     for k in range(K):
-        any_ok = False
-        for i in range(W):
-            if allowed[k, s, i] != 0:
-                any_ok = True
-        if not any_ok:
-            break
         a, _, _ = _scan(Q, k, s)
+        if a < 0:
+            break
         s = s + offsets[a]
         states[n] = s
         n += 1
     return n
-
-
-def word_type(n_actions: int) -> tuple[type, int]:
-    """(numpy word type, words) of the bit sets of ``n_actions`` actions."""
-    if n_actions <= 16:
-        return np.uint16, 1
-    return np.uint32, -(-n_actions // 32)
-
-
-def allowed_bits(mask: np.ndarray) -> np.ndarray:
-    """(K, S, W) words of bit sets: bit ``a & 31`` of word ``a >> 5`` set where
-    ``mask[k, s, a]`` (:func:`word_type` gives the word type and W)."""
-    K, S, A = mask.shape
-    dtype, words = word_type(A)
-    size = np.dtype(dtype).itemsize
-    raw = np.zeros((K, S, words * size), np.uint8)
-    raw[:, :, :-(-A // 8)] = np.packbits(mask, axis=2, bitorder="little")
-    return raw.view(np.dtype(dtype).newbyteorder("<")).astype(dtype, copy=False)
 
 
 _WARM = {"seconds": None}
@@ -217,26 +191,21 @@ def warmup() -> float:
     if _WARM["seconds"] is not None:
         return 0.0
     t0 = time.perf_counter()
-    K, S = 2, 4
-    for A in (9, 27):  # both word types
-        hold = A // 2
-        Q = np.full((K, S, A), -np.inf)
-        Q[:, :, hold] = 0.0
-        visits = np.zeros((K, S, A), np.uint16)
-        mask = np.zeros((K, S, A), bool)
-        mask[:, :, hold] = True
-        allowed = allowed_bits(mask)
-        reward = np.ones((K + 1, S))
-        offsets = np.zeros(A, np.int64)
-        reward.setflags(write=False)  # as the MDP's tables: numba types read-only arrays apart
-        offsets.setflags(write=False)
-        eps = np.full(1, 0.5)
-        u = np.full((1, K), 0.25)
-        out = np.zeros(1)
-        for backward in (False, True):
-            for harmonic in (False, True):
-                run_episodes(Q, visits, reward, offsets, 0, 0.5, harmonic, 0.9, eps, u,
-                             backward, out)
-        greedy_path(Q, allowed, offsets, 0, np.empty(K + 1, np.int64))
+    K, S, A = 2, 4, 9
+    Q = np.full((K, S, A), -np.inf)
+    Q[:, :, A // 2] = 0.0
+    visits = np.zeros((K, S, A), np.uint16)
+    reward = np.ones((K + 1, S))
+    offsets = np.zeros(A, np.int64)
+    reward.setflags(write=False)  # as the MDP's tables: numba types read-only arrays apart
+    offsets.setflags(write=False)
+    eps = np.full(1, 0.5)
+    u = np.full((1, K), 0.25)
+    out = np.zeros(1)
+    for backward in (False, True):
+        for harmonic in (False, True):
+            run_episodes(Q, visits, reward, offsets, 0, 0.5, harmonic, 0.9, eps, u, backward,
+                         out)
+    greedy_path(Q, offsets, 0, np.empty(K + 1, np.int64))
     _WARM["seconds"] = time.perf_counter() - t0
     return _WARM["seconds"]

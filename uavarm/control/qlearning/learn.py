@@ -57,7 +57,6 @@ from numpy.typing import NDArray
 
 from uavarm.control.qlearning import _kernels
 from uavarm.control.qlearning.mdp import ArmMdp, check_budget, policy_dtype
-from uavarm.control.qlearning.rollout import path_figures
 from uavarm.errors import LearningError
 from uavarm.scenario import SCHEMA, LearningSpec
 
@@ -483,7 +482,6 @@ def train(mdp: ArmMdp, settings: LearnSettings, seed: int, *,
     done = state.episode
     history = np.zeros(E)
     history[:done] = state.episode_reward
-    allowed = _kernels.allowed_bits(mdp.mask)
     reward = np.ascontiguousarray(mdp.reward)
     offsets = np.ascontiguousarray(mdp.offsets)
     harmonic = settings.learning_rate_schedule == "harmonic"
@@ -516,13 +514,24 @@ def train(mdp: ArmMdp, settings: LearnSettings, seed: int, *,
     path = np.empty(K + 1, np.int64)
     curve = state.curve
 
+    powers = settings.discount ** np.arange(K, dtype=float)
+    idx = np.arange(K + 1)
+
     def evaluate_greedy() -> None:
+        # the figures of path_figures (a test holds them equal), without its general checks:
+        # this runs about 100 times a run
         nonlocal curve
-        n_path = _kernels.greedy_path(q, allowed, offsets, mdp.start, path)
-        _, ret, m = path_figures(mdp, path[:n_path], settings.discount)
+        n = _kernels.greedy_path(q, offsets, mdp.start, path)
+        st = path[:n]
+        r = reward[idx[1:n], st[1:]]
+        gap = mdp.ee[idx[:n], st] - mdp.target[:n]
+        d2 = np.einsum("ij,ij->i", gap, gap)
+        missed = K + 1 - n  # samples not reached after a dead end: at the reach, reward 0
+        rmse = math.sqrt((d2.sum() + missed * mdp.reach ** 2) / (K + 1))
         last = int(curve.episode[-1]) if len(curve) else 0
         behaviour = float(history[last:done].mean()) if done > last else float("nan")
-        curve = curve.appended(done, ret, m.avg_reward, m.rmse_m, behaviour)
+        curve = curve.appended(done, float(r @ powers[:n - 1]), float(r.sum()) / K, rmse,
+                               behaviour)
 
     t0 = time.perf_counter()
     if done == 0 and not len(curve):

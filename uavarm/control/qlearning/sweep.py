@@ -287,7 +287,9 @@ def run_sweep(scenario: Scenario, base: BaseTrajectory, *, seeds: int = 5, worke
             plan.append((mode, cell, bins, kw))
             for i in range(seeds):
                 jobs.append((scenario, base, mode, cell.name, bins, scenario.seed + i, kw))
-    jobs.sort(key=lambda j: j[4] != scenario.learning.bins)  # the baseline's MDP first
+    # the baseline's MDP first, then one bins count at a time: a worker keeps one MDP (and its
+    # DP optima) and builds another only when the bins change
+    jobs.sort(key=lambda j: (j[4] != scenario.learning.bins, j[4]))
     results = _run(jobs, workers, seeds, progress)
     return _aggregate(scenario, plan, results)
 
