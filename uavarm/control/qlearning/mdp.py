@@ -132,8 +132,8 @@ def n_products(n_arm: int) -> int:
 
 
 def mask_words(n_actions: int) -> tuple[int, int]:
-    """(words, bytes per word) of the learner's allowed-action bit sets: one uint16 up to 16
-    actions (one and two joints), else uint32 words."""
+    """(words, bytes per word) of allowed-action bit sets (counted in :func:`table_sizes`):
+    one uint16 up to 16 actions (one and two joints), else uint32 words."""
     return (1, 2) if n_actions <= 16 else (-(-n_actions // 32), 4)
 
 
@@ -150,11 +150,13 @@ class TableSizes:
     ``mdp_bytes``: what the tabulated MDP keeps (mask K x S x A bools, EE positions, rewards,
     torque coefficients, joint rates); ``build_bytes``: the temporaries of its build (a block of
     torques, the on-grid test), gone once it is built; ``learner_bytes``: the Q-table (float64)
-    and visit counts (uint16), with the allowed-action bit sets and the per-step temporaries of
-    the initial Q and the greedy policy; ``dp_bytes``: the DP's value (float64) and policy
-    tables and one backup's temporaries. A run holds the MDP throughout, its build temporaries
-    first, then the learner's tables and, while they are kept, the DP's: its peak is
-    :attr:`total_bytes`. Python integers: no overflow however large.
+    and visit counts (uint16), with the per-step temporaries of the initial Q and the greedy
+    policy, and room for allowed-action bit sets (the loops now read the allowed actions from
+    Q and build none; still counted, so the budget errs on the safe side); ``dp_bytes``: the
+    DP's value (float64) and policy tables and one backup's temporaries. A run holds the MDP
+    throughout, its build temporaries first, then the learner's tables and, while they are
+    kept, the DP's: its peak is :attr:`total_bytes`. Python integers: no overflow however
+    large.
     """
 
     n_arm: int  # [-] arm joints
