@@ -42,7 +42,10 @@ class ReportOptions:
 
     full: bool = False  # the complete Table I (5 seeds per cell) instead of 2
     quick: bool = False  # 1500 episodes, 3 s of closed loop, 1 seed: the form, not the figures
-    workers: int = 2  # processes for Table I
+    # processes for Table I; 1: this process, which has the libraries and the compiled loop
+    # loaded already (on the shared 2-core machine, 14-35 s for the default Table I against
+    # 50-58 s with 2 spawned processes, each loading them and building its own MDPs)
+    workers: int = 1
 
     @property
     def sweep_seeds(self) -> int:
