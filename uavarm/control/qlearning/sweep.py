@@ -317,6 +317,8 @@ def _run(jobs: list, workers: int, seeds: int, progress: bool) -> list[dict[str,
     finally:
         if bar is not None:
             bar.close()
+        if workers == 1:
+            _CACHE.clear()  # the tables of the last MDP, in this process
     return results
 
 
