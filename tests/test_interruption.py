@@ -19,7 +19,7 @@ from pathlib import Path
 import pytest
 
 from uavarm._io import atomic_open, write_text_atomic
-from uavarm.artifacts import staged_dir
+from uavarm.artifacts import MARKER, staged_dir
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -75,6 +75,7 @@ def test_a_folder_writer_killed_while_filling_leaves_the_old_folder(tmp_path):
     out = tmp_path / "plan"
     out.mkdir()
     (out / "trajectory.csv").write_text("old, complete")
+    (out / MARKER).write_text("")  # a folder a stage wrote
     _kill_when_ready("""
         import time
         from pathlib import Path
@@ -95,6 +96,7 @@ def test_a_folder_writer_killed_between_its_renames_gets_the_old_folder_back(tmp
     out = tmp_path / "report"
     out.mkdir()
     (out / "index.md").write_text("old report")
+    (out / MARKER).write_text("")
     _kill_when_ready("""
         import os, time
         from pathlib import Path
@@ -156,3 +158,29 @@ def test_atomic_open_removes_its_temporary_on_an_error(tmp_path):
             fh.write("{")
             raise ValueError("stop")
     assert not path.exists() and _temporaries(tmp_path) == []
+
+
+def test_a_folder_of_the_users_files_is_never_replaced(tmp_path, capsys):
+    """``--out`` naming a folder that no stage wrote (no marker, not a plan): refused, and the
+    user's files stay; a folder a stage wrote, or an empty one, is replaced whole."""
+    from uavarm.artifacts import OutputError
+    from uavarm.cli import main
+
+    mine = tmp_path / "mynotes"
+    mine.mkdir()
+    (mine / "notes.txt").write_text("mine")
+    with pytest.raises(OutputError, match="did not write"):
+        with staged_dir(mine):
+            pass
+    assert main(["plan", "--quiet", "--out", str(mine)]) == 2
+    assert "did not write" in capsys.readouterr().err
+    assert main(["report", "--quick", "--quiet", "--out", str(mine)]) == 2
+    assert "did not write" in capsys.readouterr().err
+    assert sorted(p.name for p in mine.iterdir()) == ["notes.txt"]
+    for folder in (tmp_path / "empty", tmp_path / "ours"):
+        folder.mkdir()
+        with staged_dir(folder) as tmp:
+            (tmp / "a.csv").write_text("1")
+        with staged_dir(folder) as tmp:  # now marked: replaced again
+            (tmp / "b.csv").write_text("2")
+        assert sorted(p.name for p in folder.iterdir()) == [MARKER, "b.csv"]

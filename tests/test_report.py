@@ -45,6 +45,7 @@ def test_failed_stage_is_named_and_the_report_still_lands(tmp_path, capsys):
     old = out / "index.md"
     out.mkdir()
     old.write_text("an older report")
+    (out / "metrics.json").write_text("{}")  # what shows the folder is a report
     assert main(["report", str(scen), "--out", str(out), "--quick", "--quiet", "--json"]) == 1
     captured = capsys.readouterr()
     metrics = json.loads(captured.out)

@@ -60,20 +60,24 @@ def inside(path: str | os.PathLike[str], root: str | os.PathLike[str]) -> Path:
     return Path(path)
 
 
-def check_output_dir(out: str | os.PathLike[str]) -> Path:
+def check_output_dir(out: str | os.PathLike[str], owns: tuple[str, ...] | None = None) -> Path:
     """Fail early (before any work) when ``out`` cannot become a folder.
 
     Raises
     ------
     OutputError
         When ``out`` is an existing file or a symbolic link, or its nearest existing parent is
-        not writable.
+        not writable; with ``owns`` (a stage that replaces ``out`` whole, see
+        :func:`staged_dir`), also when ``out`` is a folder that no stage wrote.
     """
     out = Path(out)
     if out.is_symlink():
         raise OutputError(f"{out}: is a symbolic link; give the folder it points to")
     if out.exists() and not out.is_dir():
         raise OutputError(f"{out}: is a file, not a folder")
+    if owns is not None and out.is_dir() and not _replaceable(out, owns):
+        raise OutputError(f"{out}: holds files that uavarm did not write; give a new or empty "
+                          f"folder (this one is left as it is)")
     parent = out.parent
     while not parent.exists():
         parent = parent.parent
@@ -82,9 +86,30 @@ def check_output_dir(out: str | os.PathLike[str]) -> Path:
     return out
 
 
+#: The file that marks a folder as a stage's output, which the next run may replace whole.
+MARKER = ".uavarm-output"
+#: The files that show a folder is a plan (one written before folders carried a marker).
+PLAN_FILES = ("plan.json", "trajectory.csv")
+
+
+def _replaceable(out: Path, owns: tuple[str, ...]) -> bool:
+    """Whether ``out`` may be replaced whole: it is empty, carries :data:`MARKER`, or holds
+    every file of ``owns`` (the names that show a stage wrote it, before markers existed)."""
+    try:
+        if not any(out.iterdir()):
+            return True
+    except OSError:
+        return False
+    return (out / MARKER).is_file() or (bool(owns) and all((out / n).is_file() for n in owns))
+
+
 @contextlib.contextmanager
-def staged_dir(out: str | os.PathLike[str]) -> Iterator[Path]:
+def staged_dir(out: str | os.PathLike[str], owns: tuple[str, ...] = ()) -> Iterator[Path]:
     """Yield a temporary folder; on success it replaces ``out`` as a whole.
+
+    Only a folder that a stage wrote is replaced: an existing ``out`` must be empty, carry
+    :data:`MARKER` (every folder written here does) or hold all the files named in ``owns``;
+    any other folder (the user's own files) is refused, and nothing in it changes.
 
     The old folder is moved aside to ``.NAME.old``, the new one put in its place, then the old
     one removed. A writer killed (SIGKILL) while it fills the temporary leaves ``out`` as it was
@@ -95,13 +120,16 @@ def staged_dir(out: str | os.PathLike[str]) -> Iterator[Path]:
     ------
     OutputError
         When ``out`` is an existing file or a symbolic link (replacing it would write where it
-        points), or its parent cannot be created or written.
+        points), a folder that no stage wrote, or its parent cannot be created or written.
     """
     out = Path(out)
     if out.is_symlink():
         raise OutputError(f"{out}: is a symbolic link; give the folder it points to")
     if out.exists() and not out.is_dir():
         raise OutputError(f"{out}: is a file, not a folder")
+    if out.is_dir() and not _replaceable(out, owns):
+        raise OutputError(f"{out}: holds files that uavarm did not write; give a new or empty "
+                          f"folder (this one is left as it is)")
     old = out.with_name(f".{out.name}.old")
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
@@ -113,6 +141,8 @@ def staged_dir(out: str | os.PathLike[str]) -> Iterator[Path]:
         raise OutputError(f"{out}: cannot write here ({exc.strerror})") from None
     try:
         yield tmp
+        (tmp / MARKER).write_text("uavarm output: the next run replaces this folder whole\n",
+                                  encoding="utf-8")
         moved = False
         if out.exists():
             shutil.rmtree(old, ignore_errors=True)
@@ -194,7 +224,7 @@ def write_plan(sp, out: str | os.PathLike[str], figures: dict[str, Any],
         geo = GeoReference(*home, heading_deg)
     except InvalidParameterError as exc:
         raise OutputError(f"home/heading: {exc}") from None
-    with staged_dir(out) as tmp:
+    with staged_dir(out, owns=PLAN_FILES) as tmp:
         traj, res = sp.trajectory, sp.result
         traj.to_csv(tmp / "trajectory.csv")
         write_csv(traj, tmp / "base_plan.csv")

@@ -237,6 +237,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
 
     from uavarm.artifacts import (
         DEFAULT_HOME,
+        PLAN_FILES,
         check_output_dir,
         dumps,
         output_path,
@@ -247,7 +248,8 @@ def cmd_plan(args: argparse.Namespace) -> int:
 
     scenario = _scenario(args)
     out = check_output_dir(args.out if args.out else
-                           output_path("runs", scenario.name, "plan"))
+                           output_path("runs", scenario.name, "plan"),
+                           owns=PLAN_FILES)
     _say(args, f"planning {scenario.name} ...")
     began = time.perf_counter()
     sp = plan_scenario(scenario, seed=args.seed, algorithm=args.planner)

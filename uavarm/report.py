@@ -29,6 +29,9 @@ from uavarm.artifacts import check_output_dir, dumps, plan_figures, staged_dir
 from uavarm.errors import UavarmError
 from uavarm.scenario import Scenario
 
+#: The files that show a folder is a report (one written before folders carried a marker).
+REPORT_FILES = ("index.md", "metrics.json")
+
 #: How the report names each initial Q of the learner.
 INITIAL_Q_NAMES = {"zero": "zero", "lookahead": "model-based warm start (look-ahead)"}
 
@@ -434,11 +437,11 @@ def write_report(scenario: Scenario, out: str | os.PathLike[str],
         When ``out`` cannot be written (checked before any work).
     """
     opts = options or ReportOptions()
-    out = check_output_dir(out)
+    out = check_output_dir(out, owns=REPORT_FILES)
     result = ReportResult(out)
     began = time.perf_counter()
     ctx: dict[str, Any] = {"metrics": {}}
-    with staged_dir(out) as tmp:
+    with staged_dir(out, owns=REPORT_FILES) as tmp:
         w = _Writer(tmp, scenario)
         for k, (name, (stage, needs)) in enumerate(STAGES.items(), start=1):
             missing = [n for n in needs if n in result.failed]
