@@ -638,7 +638,8 @@ def build_parser() -> argparse.ArgumentParser:
                     "names it).")
     r.add_argument("scenario", nargs="?", default=None,
                    help="scenario file or embedded name (default: default)")
-    r.add_argument("--out", help="output folder (default: docs/reports/<scenario>)")
+    r.add_argument("--out", help="output folder (default: docs/reports/<scenario>); an existing "
+                                 "one is replaced only if uavarm wrote it")
     r.add_argument("--full", action="store_true", help="the complete Table I (5 seeds per cell)")
     r.add_argument("--quick", action="store_true",
                    help="shortened runs that show the report's form (tests), not its figures")
@@ -663,7 +664,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="scenario file or embedded name (default: default)")
     pl.add_argument("--seed", type=_seed, help="planner seed (default: the scenario's)")
     pl.add_argument("--planner", help="OMPL planner: RRTstar, RRTConnect, RRT, BITstar, AORRTC")
-    pl.add_argument("--out", help="output folder (default: runs/<scenario>/plan)")
+    pl.add_argument("--out", help="output folder (default: runs/<scenario>/plan); an existing "
+                                  "one is replaced only if uavarm wrote it")
     pl.add_argument("--home", nargs=3, type=_finite_float, default=None,
                     metavar=("LAT", "LON", "ALT"),
                     help="home of the exported mission: latitude [deg], longitude [deg], "
