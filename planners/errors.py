@@ -75,7 +75,8 @@ class NoPathError(PlanningError):
     proof
         ``""``, or the proof that no path exists at all (a reason of
         :func:`planners.solvability.find_blocking`: ``"region closed"``, ``"unreachable"``,
-        ``"start ttc"``, ...).
+        ``"start ttc"``, ...), or ``"region nearly closed"`` when no proof was found but at
+        some instant the obstacles leave almost none of the region free.
     """
 
     def __init__(self, message: str, proof: str = ""):

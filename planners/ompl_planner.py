@@ -595,13 +595,21 @@ def _why_no_path(message: str, region, start, obstacles, settings: PlannerSettin
                  ) -> NoPathError:
     """The search's failure with, when one exists, a proof that no path exists at all
     (:func:`planners.solvability.find_blocking`): then more search would not help."""
-    from planners.solvability import find_blocking
+    from planners.solvability import find_blocking, narrowest_instant
 
-    reason, detail = find_blocking(region, start, obstacles, settings)
-    if not reason:
-        return NoPathError(message)
     head, _, tail = message.partition(": ")
-    return NoPathError(f"{head}: {detail} ({reason}; {tail})", reason)
+    reason, detail = find_blocking(region, start, obstacles, settings)
+    if reason:
+        return NoPathError(f"{head}: {detail} ({reason}; {tail})", reason)
+    t, share = narrowest_instant(region, obstacles, settings)
+    if share < NARROW_SHARE:  # no proof, but the likely cause
+        return NoPathError(f"{head}: at t = {t:.2f} s the obstacles leave {100 * share:.1f} % of "
+                           f"the region free ({tail})", "region nearly closed")
+    return NoPathError(message)
+
+
+#: [-] a failed search names the instant at which the obstacles leave less of the region free
+NARROW_SHARE = 0.02
 
 
 def _search(args: tuple) -> tuple:

@@ -51,7 +51,7 @@ from planners.ompl_planner import (
 )
 from planners.ttc import min_ttc
 
-__all__ = ["Certificate", "certify", "find_blocking", "find_witness"]
+__all__ = ["Certificate", "certify", "find_blocking", "find_witness", "narrowest_instant"]
 
 #: Verdicts of :class:`Certificate`.
 VERDICTS = ("blocked", "witness", "undecided")
@@ -161,6 +161,37 @@ def find_blocking(
             return "unreachable", (f"no position reachable at {settings.vmax} m/s from the start "
                                    f"is free at t = {t:.2f} s")
     return "", ""
+
+
+def narrowest_instant(
+    region: Region,
+    obstacles: Sequence[Obstacle],
+    settings: PlannerSettings,
+    step: float = 0.1,
+    cell: float = 0.025,
+) -> tuple[float, float]:
+    """The time [s] at which the obstacles leave the smallest share of the region free, and
+    that share (0 to 1; 1 without obstacles), on a ``cell`` [m] grid every ``step`` [s].
+
+    Not a proof (a share of 0 on the grid may still hide a sliver): it says where a search
+    that found nothing had the least room."""
+    t0, t1 = (float(v) for v in region.time_span)
+    if not obstacles:
+        return t0, 1.0
+    xmin, xmax, zmin, zmax = (float(v) for v in region.bounds)
+    gx, gz = np.meshgrid(np.arange(xmin, xmax + cell, cell), np.arange(zmin, zmax + cell, cell),
+                         indexing="ij")
+    pts = np.column_stack([gx.ravel(), gz.ravel()])
+    worst = (t0, 1.0)
+    for t in np.linspace(t0, t1, max(1, math.ceil((t1 - t0) / step)) + 1):
+        inside = _margins(region, float(t), pts) > 0.0
+        if not inside.any():
+            continue
+        free = inside & (state_clearance(float(t), pts, obstacles, settings.uav_radius) > 0.0)
+        share = float(free.sum()) / float(inside.sum())
+        if share < worst[1]:
+            worst = (float(t), share)
+    return worst
 
 
 # --- witness paths --------------------------------------------------------------------------------

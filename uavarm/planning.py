@@ -36,6 +36,9 @@ class PlanFailure(UavarmError):
 _NO_PATH_REMEDY = {
     "region closed": "move or shrink the obstacle that crosses there, or change the [target] "
                      "(its path or its duration) so the region passes at another time",
+    "region nearly closed": "move or shrink the obstacle that crosses there, or change the "
+                            "[target] (its path or its duration) so the region passes at "
+                            "another time",
     "unreachable": "lengthen the [target] duration or raise [planner] vmax: the region moves "
                    "away faster than the UAV may fly",
     "start ttc": "move the [region] start or the obstacles: every way out of the start heads "

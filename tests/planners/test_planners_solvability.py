@@ -84,3 +84,29 @@ def test_without_any_valid_grid_motion_there_is_no_witness_and_the_verdict_is_un
     assert find_blocking(region, start, (), SETTINGS) == ("", "")
     cert = certify(region, start, (), SETTINGS, witness_steps=((0.5, 0.2),))
     assert cert.verdict == "undecided" and cert.solvable is None
+
+
+def test_the_narrowest_instant_of_a_disc_in_a_box_leaves_the_area_outside_it():
+    """A static disc of 0.7 m (1.0 m with the UAV's 0.3 m) in the middle of the 3 m x 3 m box:
+    the free share is 1 - pi / 9 at every time, to the grid's accuracy."""
+    from planners.solvability import narrowest_instant
+
+    disc = (CircleObstacle((1.5, 2.0), 0.7),)
+    t, share = narrowest_instant(SlidingBox(vx=0.0), disc, SETTINGS)
+    assert share == pytest.approx(1.0 - np.pi / 9.0, abs=0.01)
+    assert narrowest_instant(SlidingBox(vx=0.0), (), SETTINGS) == (0.0, 1.0)
+
+
+def test_a_failed_search_without_a_proof_names_the_narrowest_instant(monkeypatch):
+    import planners.ompl_planner as op
+    import planners.solvability as so
+
+    monkeypatch.setattr(so, "find_blocking", lambda *a, **k: ("", ""))
+    monkeypatch.setattr(so, "narrowest_instant", lambda *a, **k: (6.0, 0.002))
+    exc = op._why_no_path("no path found: RRTstar found no exact solution in 3 tree(s) (x)",
+                          SlidingBox(), START, (), SETTINGS)
+    assert isinstance(exc, NoPathError) and exc.proof == "region nearly closed"
+    assert str(exc) == ("no path found: at t = 6.00 s the obstacles leave 0.2 % of the region "
+                        "free (RRTstar found no exact solution in 3 tree(s) (x))")
+    monkeypatch.setattr(so, "narrowest_instant", lambda *a, **k: (6.0, 0.5))
+    assert op._why_no_path("no path found: y", SlidingBox(), START, (), SETTINGS).proof == ""
