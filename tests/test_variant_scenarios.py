@@ -1,4 +1,5 @@
-"""The embedded scenarios made for the shipped variants that cannot do the default task."""
+"""The embedded scenarios made for the shipped variants the default task is hard or impossible
+for."""
 
 from __future__ import annotations
 
