@@ -397,3 +397,26 @@ def test_a_sweep_whose_cell_fails_exits_1_and_says_so(tmp_path, capsys, monkeypa
     assert main(["sweep", "--quiet", "--base", str(PLAN_CSV), "--workers", "1"]) == 1
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "cell failed" in err[0] and "worker died" in err[0]
+
+
+# --------------------------------------------------------------------------- vanishing masses
+def test_an_arm_mass_scale_of_1e_300_is_refused(tmp_path, capsys):
+    """Found by the CLI fuzz: the arm's mass matrix was singular (ZeroDivisionError)."""
+    sc = scenario(tmp_path, ("arm_mass_scale = 1.0", "arm_mass_scale = 1e-300"))
+    refused(capsys, ["track", sc, "--quiet", "--base-trajectory", str(PLAN_CSV)],
+            "arm_mass_scale")
+    for argv in (["track", "--arm-mass-scale=1e-300"], ["instability", "--heavy-scale=1e-300"]):
+        refused(capsys, argv + ["--quiet"], argv[1].partition("=")[0])
+
+
+def test_a_singular_arm_mass_matrix_is_a_model_error(default_robot):
+    import numpy as np
+
+    from uavarm.disturbance import scale_arm_mass
+    from uavarm.errors import ModelError
+
+    robot = scale_arm_mass(default_robot, 1e-300)
+    q = np.zeros(robot.nq)
+    q[1] = 1.0
+    with pytest.raises(ModelError, match="singular"):
+        robot.arm_forward_dynamics(q, np.zeros(robot.nv), np.zeros(3), np.zeros(2))

@@ -413,11 +413,6 @@ def _track_inputs(args: argparse.Namespace):
     dist = scenario.disturbance
     changes = {}
     if args.arm_mass_scale is not None:
-        from uavarm.scenario import SCHEMA
-
-        top = SCHEMA["disturbance"]["arm_mass_scale"].maximum
-        if args.arm_mass_scale > top:
-            raise UavarmError(f"--arm-mass-scale {args.arm_mass_scale:g} must be <= {top:g}")
         changes["arm_mass_scale"] = args.arm_mass_scale
     if args.estimate is not None:
         changes["use_estimate"] = args.estimate
@@ -523,7 +518,7 @@ def _track_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--log-heading", type=_finite_float, default=None, metavar="DEG",
                    help="PX4 log: direction of +x [deg clockwise from north] (default: the "
                         "flight's principal horizontal axis)")
-    p.add_argument("--arm-mass-scale", type=_positive_float,
+    p.add_argument("--arm-mass-scale", type=_mass_scale,
                    help="override [disturbance] arm_mass_scale")
     est = p.add_mutually_exclusive_group()
     est.add_argument("--estimate", dest="estimate", action="store_true", default=None,
@@ -617,6 +612,18 @@ def _positive_float(text: str) -> float:
         raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
     if not (v > 0 and v < float("inf")):
         raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
+    return v
+
+
+def _mass_scale(text: str) -> float:
+    """argparse type: an arm mass factor within [disturbance] arm_mass_scale's range."""
+    from uavarm.scenario import SCHEMA
+
+    key = SCHEMA["disturbance"]["arm_mass_scale"]
+    v = _positive_float(text)
+    if not key.minimum <= v <= key.maximum:
+        raise argparse.ArgumentTypeError(f"must be in [{key.minimum:g}, {key.maximum:g}], "
+                                         f"got {text}")
     return v
 
 
@@ -767,7 +774,7 @@ def build_parser() -> argparse.ArgumentParser:
     ins.add_argument("--controllers", nargs="+", choices=ARM_CONTROLLERS,
                      default=list(ARM_CONTROLLERS),
                      help="arm controllers to study (default: all three)")
-    ins.add_argument("--heavy-scale", type=_positive_float, default=2.0, metavar="X",
+    ins.add_argument("--heavy-scale", type=_mass_scale, default=2.0, metavar="X",
                      help="arm mass factor of the heavy arm (default: 2, the "
                           "quadrotor_2link_heavy variant); the study prints whether the rotors "
                           "can hold each arm's weight along the plan")

@@ -905,8 +905,15 @@ class AerialManipulator:
             m00, m01, _, m11 = M[3:, 3:].ravel().tolist()
             r0, r1 = rhs.tolist()
             det = m00 * m11 - m01 * m01
+            if not det > 0.0:  # masses so small that M_aa is singular in floating point
+                raise ModelError(f"{self.source}: the arm's mass matrix is singular (det "
+                                 f"{det:.3g}): its link masses or inertias are too small")
             return np.array(((m11 * r0 - m01 * r1) / det, (m00 * r1 - m01 * r0) / det))
-        return np.linalg.solve(M[N_BASE:, N_BASE:], rhs)
+        try:
+            return np.linalg.solve(M[N_BASE:, N_BASE:], rhs)
+        except np.linalg.LinAlgError:
+            raise ModelError(f"{self.source}: the arm's mass matrix is singular: its link "
+                             f"masses or inertias are too small") from None
 
     def body_wrench(self, q: NDArray[np.float64], v: NDArray[np.float64],
                     a: NDArray[np.float64]) -> NDArray[np.float64]:

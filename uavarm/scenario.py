@@ -177,7 +177,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
                        maximum=L.MAX_MPC_HORIZON),
     },
     "disturbance": {
-        "arm_mass_scale": Key("float", 1.0, "multiplies the arm links' masses", above=0.0,
+        "arm_mass_scale": Key("float", 1.0, "multiplies the arm links' masses", minimum=1e-3,
                               maximum=1000.0),
         "wind_force": Key("point", [0.0, 0.0], "constant wind force on the body (x, z)", "N"),
         "gust_amplitude": Key("float", 0.0, "peak force of one gust (a 1 - cos pulse)", "N",
