@@ -28,8 +28,10 @@ def test_default_scenario_loads_and_builds():
     assert len(moving) == 1  # one crosses the UAV's way
     settings = sc.planner_settings()
     assert settings.algorithm == "RRTstar" and settings.ttc_min == 1.5 and settings.seed == 0
-    assert (sc.learning.episodes, sc.learning.learning_rate, sc.learning.discount) == (
-        15000, 0.1, 0.9)
+    # our learner: the paper's 15,000 episodes and discount, a learning rate of 1 on the
+    # deterministic MDP, from Q = 0 (the paper's 0.1 is `--paper`)
+    assert (sc.learning.episodes, sc.learning.learning_rate, sc.learning.discount,
+            sc.learning.initial_q) == (15000, 1.0, 0.9, "zero")
     assert sc.mpc.horizon == 20 and sc.disturbance.arm_mass_scale == 1.0
 
 
