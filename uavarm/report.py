@@ -330,7 +330,7 @@ def _stage_three_joint(w: _Writer, ctx: dict, opts: ReportOptions) -> None:
 
     sc = scenario_for_robot(THREE_JOINT)
     sp = plan_scenario(sc)
-    conditions = tuple(c for c in COMPARE_CONDITIONS if c[0] in ("prescribed", "free"))
+    conditions = tuple(c for c in COMPARE_CONDITIONS if c[0] == "free")  # the closed loop
     rows = compare_controllers(sc, sp.trajectory, conditions=conditions,
                                episodes=opts.episodes, duration=opts.duration)
     ctx["metrics"]["compare_three_joint"] = {"scenario": sc.name, "robot": sc.robot,
@@ -342,7 +342,8 @@ def _stage_three_joint(w: _Writer, ctx: dict, opts: ReportOptions) -> None:
            f"{w.scenario.learning.bins ** w.scenario.load_robot().n_arm:,} above), the MPC "
            f"and the baseline work on the full "
            f"joint space, and its IK takes the posture nearest the previous one. "
-           f"`uavarm compare` runs every shipped variant on its task. Data: "
+           f"On the free base here; `uavarm compare` runs every shipped variant on its task "
+           f"under every condition. Data: "
            f"[compare_three_joint.csv](compare_three_joint.csv).\n")
     header, table = _compare_rows_table(rows)
     w.text(_table(header, table))
