@@ -41,6 +41,24 @@ def stored_plan() -> BaseTrajectory:
     return BaseTrajectory.from_csv(Path(__file__).parent / "data" / "default_plan.csv")
 
 
+def brute_force_return(mdp, gamma: float, steps: int) -> float:
+    """The best discounted return over every action sequence of ``steps`` steps from the MDP's
+    start (a masked action ends that sequence): the oracle the DP optimum must equal."""
+    import itertools
+
+    best = -np.inf
+    for seq in itertools.product(range(mdp.mask.shape[2]), repeat=steps):
+        s, ret = mdp.start, 0.0
+        for k, a in enumerate(seq):
+            if not mdp.mask[k, s, a]:
+                break
+            s += mdp.offsets[a]
+            ret += gamma ** k * mdp.reward[k + 1, s]
+        else:
+            best = max(best, ret)
+    return best
+
+
 def random_state(robot: AerialManipulator, rng: np.random.Generator):
     """A random (q, v, a) inside the joint and pitch limits."""
     q = np.concatenate((rng.uniform([-2, 0.5, -robot.thrust.pitch_limit],

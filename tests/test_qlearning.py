@@ -3,13 +3,13 @@ the paper's and our figures on the default scenario, and bad input."""
 
 from __future__ import annotations
 
-import itertools
 import os
 import signal
 from dataclasses import replace
 
 import numpy as np
 import pytest
+from conftest import brute_force_return
 
 from planners.trajectory import BaseTrajectory, VehicleLimits
 from uavarm import targets
@@ -116,16 +116,7 @@ def test_dp_equals_brute_force(default_robot, small):
     mdp = build_mdp(default_robot, short, base, MdpSpec(bins=4, action_step=1))
     assert mdp.mask.sum() > 3 * 16 * 3  # more than "hold" is allowed
     gamma = 0.8
-    best = -np.inf
-    for seq in itertools.product(range(9), repeat=3):
-        s, ret = mdp.start, 0.0
-        for k, a in enumerate(seq):
-            if not mdp.mask[k, s, a]:
-                break
-            s += mdp.offsets[a]
-            ret += gamma ** k * mdp.reward[k + 1, s]
-        else:
-            best = max(best, ret)
+    best = brute_force_return(mdp, gamma, 3)
     dp = solve_dp(mdp, gamma)
     assert dp.start_return == pytest.approx(best, rel=1e-12)
     assert rollout_policy(mdp, dp.policy, gamma).discounted_return == pytest.approx(best)

@@ -4,13 +4,13 @@ refusal, and the sizes against what a run allocates), and the RL controller in t
 
 from __future__ import annotations
 
-import itertools
 import re
 import tracemalloc
 from dataclasses import replace
 
 import numpy as np
 import pytest
+from conftest import brute_force_return
 
 from planners.trajectory import BaseTrajectory, VehicleLimits
 from uavarm.control.arm import QPolicyArm
@@ -123,16 +123,7 @@ def test_dp_equals_brute_force_3_joints():
     mdp = build_mdp(robot, tgt, base, MdpSpec(bins=4))
     assert (mdp.mask.sum(axis=2) > 1).all()  # more than "hold" everywhere
     gamma = 0.8
-    best = -np.inf
-    for seq in itertools.product(range(27), repeat=3):
-        s, ret = mdp.start, 0.0
-        for k, a in enumerate(seq):
-            if not mdp.mask[k, s, a]:
-                break
-            s += mdp.offsets[a]
-            ret += gamma ** k * mdp.reward[k + 1, s]
-        else:
-            best = max(best, ret)
+    best = brute_force_return(mdp, gamma, 3)
     dp = solve_dp(mdp, gamma)
     assert dp.start_return == pytest.approx(best, rel=1e-12)
     assert rollout_policy(mdp, dp.policy, gamma).discounted_return == pytest.approx(best)
