@@ -83,7 +83,7 @@ def _sampled_workspace(robot: AerialManipulator, max_moment: float | None, sampl
     lo, hi = robot.arm_lower, robot.arm_upper
     per = max(3, int(round(samples ** (1.0 / robot.n_arm))))
     axes = [np.linspace(a, b, per) for a, b in zip(lo, hi, strict=True)]
-    # one joint at a time in blocks, so memory stays near one block of configurations
+    # the first joint's values one block at a time, so memory stays near one block
     inner = np.stack(np.meshgrid(*axes[1:], indexing="ij"), axis=-1).reshape(-1, robot.n_arm - 1) \
         if robot.n_arm > 1 else np.zeros((1, 0))
     r = robot.reach + abs(robot.mount).max() + 2 * cell
@@ -105,7 +105,8 @@ def _sampled_workspace(robot: AerialManipulator, max_moment: float | None, sampl
     hit = ndimage.binary_closing(np.pad(hit, k), ndimage.generate_binary_structure(2, 1), k)[
         k:-k, k:-k]
     g = -r + cell * (np.arange(n_cells) + 0.5)
-    gen = contourpy.contour_generator(g, g, np.pad(hit.T.astype(float), 1)[1:-1, 1:-1],
+    # the grid keeps two empty cells round the reach, so every contour closes inside it
+    gen = contourpy.contour_generator(g, g, hit.T.astype(float),
                                       fill_type=contourpy.FillType.OuterOffset)
     polys = []
     points, offsets = gen.filled(0.5, 2.0)

@@ -148,8 +148,9 @@ class AerialManipulator:
     ------
     ModelError
         For a file that is not there, malformed XML, a missing or extra base joint, an arm joint
-        that is not revolute about ±y, a non-positive mass or inertia, or an EE frame that does
-        not exist. The message names the file and the problem.
+        that is neither revolute about ±y (within :data:`AXIS_TOLERANCE`) nor locked, a bad
+        lock, a negative mass, an inertia that is not positive semi-definite, a joint that moves
+        no mass, or an EE frame that does not exist. The message names the file and the problem.
     """
 
     def __init__(self, tree: UrdfTree, xml: str, ee_frame: str | None = None,
@@ -342,10 +343,9 @@ class AerialManipulator:
     def _check_lock(tree: UrdfTree, lock: dict[str, float], base_names: list[str]) -> None:
         """Refuse a lock that names no movable joint, a base joint, or a bad angle."""
         src = tree.source
+        movable = [n for n, jj in tree.joints.items() if jj.kind != "fixed" and n not in base_names]
         for name, angle in lock.items():
             j = tree.joints.get(name)
-            movable = [n for n, jj in tree.joints.items()
-                       if jj.kind != "fixed" and n not in base_names]
             if j is None or j.kind == "fixed":
                 raise ModelError(f"{src}: lock names joint '{name}', which is not a movable "
                                  f"joint of the arm; movable joints: {', '.join(movable)}")
@@ -636,11 +636,11 @@ class AerialManipulator:
         Raises
         ------
         ModelError
-            When the arm does not have exactly two joints (use :meth:`ik_numeric`).
+            When the arm does not have exactly two joints (:meth:`ik` serves every arm).
         """
         if self.n_arm != 2:
             raise ModelError(f"{self.source}: analytic IK needs a 2-joint arm, this one has "
-                             f"{self.n_arm}; use ik_numeric")
+                             f"{self.n_arm}; use ik")
         return self._ik2(self._target_in_body(target, base))[0]
 
     def ik(self, target: ArrayLike, base: ArrayLike | None = None, branch: str | None = None,
@@ -748,7 +748,8 @@ class AerialManipulator:
         Each iteration takes the minimum-norm step that removes the EE error (damped near
         singular postures) plus the projection of ``q_ref - q`` onto the Jacobian's null space,
         then clips to the joint limits; a joint held at a limit leaves the step to the others.
-        Starts from ``q_ref`` (continuity), then mid-range and the limit box's corners' halves.
+        Starts from ``q_ref`` (continuity), then from the middle of the joint ranges and from
+        the points a quarter and three quarters of the way from the lower to the upper limits.
         """
         lo, hi = self.arm_lower, self.arm_upper
         n = self.n_arm
@@ -784,7 +785,7 @@ class AerialManipulator:
         """Both elbow branches; returns (solutions inside the limits, why none if empty)."""
         if self.n_arm != 2:
             raise ModelError(f"{self.source}: analytic IK needs a 2-joint arm, this one has "
-                             f"{self.n_arm}; use ik_numeric")
+                             f"{self.n_arm}; use ik")
         a, b, la, lb, psi0, mx, mz, s1, s2 = self._ik_consts
         px, pz = p_body.tolist()
         d = complex(px - mx, pz - mz)
@@ -825,7 +826,10 @@ class AerialManipulator:
                    q0: ArrayLike | None = None, *, tol: float = 1e-10, damping: float = 1e-3,
                    max_iter: int = 200, restarts: int = 8,
                    rng: np.random.Generator | None = None) -> NDArray[np.float64]:
-        """Numeric IK for any number of arm joints: damped least squares on Pinocchio's Jacobian.
+        """Numeric IK for any number of arm joints: damped least squares on Pinocchio's Jacobian,
+        with random restarts. It finds *a* solution, not the one nearest a reference: the
+        controllers use :meth:`ik`; this one is an independent cross-check (its tests hold the
+        analytic IK to it).
 
         Iterates ``dq = J^T (J J^T + damping^2 I)^-1 e`` on the EE's body-frame (x, z) error,
         clamping to the joint limits. Starts from ``q0`` (default: mid-range), then from
