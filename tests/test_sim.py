@@ -15,7 +15,7 @@ from uavarm.disturbance import Disturbance, scale_arm_mass
 from uavarm.errors import SimulationError, UnreachableError
 from uavarm.model import AerialManipulator
 from uavarm.robots import load_robot
-from uavarm.sim import SimSettings, check_base_trajectory, simulate
+from uavarm.sim import Plant, SimSettings, check_base_trajectory, simulate
 from uavarm.targets import Target
 from uavarm.urdf_gen import VariantParameters, to_urdf
 
@@ -148,6 +148,43 @@ def test_an_event_stops_the_run_and_leaves_no_garbage(robot):
     for arr in (r.q, r.v, r.base, r.base_estimate, r.thrusts, r.tau_arm, r.ee, r.arm_ee):
         assert np.all(np.isfinite(arr))
     assert r.figures()["events"][0]["kind"] == "joint_limit"
+
+
+def test_two_plants_stepped_in_turn_match_their_runs_alone(robot):
+    """Each plant has its own pin.Data and state: stepping two of them in turn, with different
+    seeds and base modes, gives each the run it has alone."""
+    base = _cruise()
+    target = _target_following(robot, base, (0.2, -0.7), 1.0)
+    d = Disturbance(position_noise=0.02, attitude_noise=0.01, use_estimate=True,
+                    gust_amplitude=1.0, gust_rate=2.0, gust_duration=0.3)
+    setups = [(SimSettings(), 3), (SimSettings(base_mode="prescribed"), 4)]
+    alone = [simulate(robot, base, target, ComputedTorqueArm(robot, target, base), st, d, seed=s)
+             for st, s in setups]
+    plants = [Plant(robot, base, target, st, d) for st, _ in setups]
+    arms = [ComputedTorqueArm(robot, target, base) for _ in setups]
+    for p, a, (_, s) in zip(plants, arms, setups, strict=True):
+        a.reset()
+        p.reset(s, a.initial_arm)
+    while not all(p.done for p in plants):
+        for p, a in zip(plants, arms, strict=True):
+            if not p.done:
+                p.step(a.step(*p.arm_input()))
+    for p, r in zip(plants, alone, strict=True):
+        got = p.result("baseline")
+        for key in ("q", "v", "base_estimate", "thrusts", "tau_arm", "arm_ee"):
+            np.testing.assert_array_equal(getattr(got, key), getattr(r, key), err_msg=key)
+    # a reset with the same seed replays the run; a finished run refuses another step
+    p = plants[0]
+    with pytest.raises(SimulationError, match="reset"):
+        p.step(np.zeros(robot.n_arm))
+    a = arms[0]
+    a.reset()
+    p.reset(3, a.initial_arm)
+    assert p.k == 0 and p.t == pytest.approx(target.t[0])
+    while not p.done:
+        p.step(a.step(*p.arm_input()))
+    np.testing.assert_array_equal(p.result().q, alone[0].q)
+    assert p.k == p.arm_steps == target.n - 1
 
 
 def test_bad_settings_and_inputs(robot):

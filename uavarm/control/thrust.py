@@ -123,8 +123,13 @@ class ThrustAllocator:
              + w.moment * r * r * np.array([[1.0, -1.0], [-1.0, 1.0]]) + w.effort * np.eye(2))
         self._H = H
         self._Hinv = np.linalg.inv(H)
+        self.reset()
+
+    def reset(self) -> None:
+        """Back to a freshly set-up solver (no warm start, rho as at setup) and empty timing
+        lists, so that a run after a reset repeats the first one bit for bit."""
         self._solver = osqp.OSQP()
-        self._solver.setup(sp.triu(sp.csc_matrix(2.0 * H), format="csc"), np.zeros(2),
+        self._solver.setup(sp.triu(sp.csc_matrix(2.0 * self._H), format="csc"), np.zeros(2),
                            sp.csc_matrix(np.eye(2)), np.zeros(2), np.full(2, self.f_max),
                            verbose=False, eps_abs=1e-7, eps_rel=1e-7, polishing=False,
                            warm_starting=True, max_iter=4000)
@@ -263,7 +268,9 @@ class BaseController:
         self.last_arm_wrench = np.zeros(3)  # [N, N, N m] arm reaction used (compensated)
 
     def reset(self) -> None:
+        """Forget the last step (and reset the allocator's solver)."""
         self._pitch_acc = 0.0
+        self.allocator.reset()
 
     def step(self, t: float, base: NDArray[np.float64], q_arm: NDArray[np.float64],
              v_arm: NDArray[np.float64], tau_arm: NDArray[np.float64]) -> NDArray[np.float64]:
