@@ -98,23 +98,13 @@ def _robot_arguments(p: argparse.ArgumentParser, urdf: bool = True) -> None:
 
 def _scenario(args: argparse.Namespace):
     """The scenario named by ``args.scenario``, with ``--urdf`` and ``--lock`` applied."""
-    from uavarm.scenario import load_scenario
+    from uavarm.scenario import load_scenario, with_robot
 
-    scenario = load_scenario(args.scenario)
-    changes: dict[str, Any] = {}
-    if getattr(args, "urdf", None):
-        from uavarm.robots import find_urdf, urdf_dir
-
-        path = find_urdf(args.urdf)  # a shipped variant keeps its name, a file its full path
-        shipped = path.parent == urdf_dir() and path.stem == args.urdf
-        changes["robot"] = args.urdf if shipped else str(path.resolve())
-        changes["lock"] = ()  # the scenario's locks belong to the scenario's robot
-    if getattr(args, "lock", None):
-        merged = dict(changes.get("lock", scenario.lock)) | dict(args.lock)
-        changes["lock"] = tuple(sorted(merged.items()))
+    scenario = with_robot(load_scenario(args.scenario), getattr(args, "urdf", None),
+                          dict(getattr(args, "lock", None) or ()))
     if getattr(args, "allow_no_hover", False):
-        changes["uav"] = replace(scenario.uav, allow_no_hover=True)
-    return replace(scenario, **changes) if changes else scenario
+        scenario = replace(scenario, uav=replace(scenario.uav, allow_no_hover=True))
+    return scenario
 
 
 def cmd_info(args: argparse.Namespace) -> int:

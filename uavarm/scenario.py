@@ -766,6 +766,31 @@ def scenario_for_robot(robot: str) -> Scenario:
     return replace(load_scenario(), robot=robot)
 
 
+def with_robot(scenario: Scenario, urdf: str | os.PathLike[str] | None = None,
+               lock: dict[str, float] | None = None) -> Scenario:
+    """``scenario`` flown by another robot and/or with more joints locked: ``urdf`` a shipped
+    variant's name or a URDF file (the scenario's own locks then go: they belong to its robot),
+    ``lock`` {joint: angle [rad]} merged over the locks.
+
+    Raises
+    ------
+    ModelError
+        For a URDF name that is neither a shipped variant nor a file.
+    """
+    changes: dict[str, Any] = {}
+    if urdf:
+        from uavarm.robots import find_urdf, urdf_dir
+
+        path = find_urdf(str(urdf))  # a shipped variant keeps its name, a file its full path
+        shipped = path.parent == urdf_dir() and path.stem == str(urdf)
+        changes["robot"] = str(urdf) if shipped else str(path.resolve())
+        changes["lock"] = ()
+    if lock:
+        merged = dict(changes.get("lock", scenario.lock)) | dict(lock)
+        changes["lock"] = tuple(sorted(merged.items()))
+    return replace(scenario, **changes) if changes else scenario
+
+
 def load_scenario(spec: str | os.PathLike[str] | None = None) -> Scenario:
     """Load a scenario: a path to a TOML file, or the name of an embedded one (default).
 
