@@ -167,7 +167,7 @@ def test_a_3_joint_arm_is_compared(monkeypatch):
     monkeypatch.setattr(ex, "compare_controllers",
                         lambda sc, base, **kw: flown.append(sc.robot) or [])
     res = ex._compare_job((scenario_for_robot("quadrotor_3link"),
-                           ROOT / "urdf" / "quadrotor_3link.urdf", 1, 10, 1.0))
+                           ROOT / "urdf" / "quadrotor_3link.urdf", 1, 10, 1.0, None))
     assert res["error"] is None and [Path(f).stem for f in flown] == ["quadrotor_3link"]
 
 

@@ -22,7 +22,7 @@ from planners.errors import (
     TrajectoryLimitError,
 )
 from uavarm import limits
-from uavarm.control import ARM_CONTROLLERS
+from uavarm.control import ARM_CONTROLLERS, TRACK_CONTROLLERS
 from uavarm.errors import UavarmError
 
 EXIT_USAGE = 2
@@ -292,6 +292,10 @@ def _learn_settings(args: argparse.Namespace, spec):
 
 
 def cmd_train(args: argparse.Namespace) -> int:
+    if args.agent == "dqn":
+        return cmd_train_dqn(args)
+    if args.timesteps is not None:
+        raise UavarmError("--timesteps applies to --agent dqn (the table learns in --episodes)")
     from uavarm.artifacts import check_output_dir, dumps, output_path
     from uavarm.control.qlearning import (
         MdpSpec,
@@ -371,6 +375,58 @@ def cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_train_dqn(args: argparse.Namespace) -> int:
+    """``train --agent dqn``: Stable-Baselines3's DQN on the Gymnasium environment."""
+    from uavarm.artifacts import check_output_dir, dumps, output_path
+    from uavarm.control.dqn import CKPT_FILE, DqnSettings, TrainingInterrupted, require_deep
+
+    require_deep()  # before planning: one line with the install command
+    tabular = [f for f in ("episodes", "learning_rate", "bins", "initial_q", "eval_every",
+                           "checkpoint", "checkpoint_every") if getattr(args, f) is not None]
+    if tabular or args.paper:
+        names = ", ".join("--" + f.replace("_", "-") for f in tabular + (["paper"] if args.paper
+                                                                        else []))
+        raise UavarmError(f"{names}: tabular options; --agent dqn takes --timesteps, "
+                          f"--discount, --seed, --base, --out, --resume")
+    named = _scenario(args)
+    out = check_output_dir(args.out if args.out else output_path("runs", named.name, "dqn"))
+    if (out / CKPT_FILE).exists() and not (args.resume or args.force):
+        raise UavarmError(f"{out / CKPT_FILE}: a checkpoint exists; pass --resume to continue "
+                          f"it or --force to start over")
+    kw = {}
+    if args.timesteps is not None:
+        kw["timesteps"] = args.timesteps
+    if args.discount is not None:
+        kw["gamma"] = args.discount
+    settings = DqnSettings(**kw)
+    scenario, robot, target, base = _learning_inputs(args)
+    seed = scenario.seed if args.seed is None else args.seed
+    from uavarm.control.dqn import train_dqn
+
+    progress = sys.stderr.isatty() and not args.json and not args.quiet
+    try:
+        run = train_dqn(scenario, base, out, settings, seed, resume=args.resume,
+                        progress=progress)
+    except TrainingInterrupted as exc:
+        print(f"uavarm: {exc}", file=sys.stderr)
+        return 130
+    f = run.figures()
+    if args.json:
+        print(dumps(f))
+    else:
+        print(f"DQN on {scenario.name} (seed {seed}): {f['env_steps']} env steps, "
+              f"{f['episodes']} episodes, {f['updates']} updates in {f['train_seconds']:.1f} s "
+              f"on {f['cores']} cores")
+        for cond, ev in f["closed_loop"].items():
+            m = ev["metrics"]
+            print(f"  closed loop, {cond} base (evaluation seed {ev['seed']}): RMSE "
+                  f"{m['rmse_m']:.4f} m, ADE {m['ade_m']:.4f} m, accuracy "
+                  f"{m['accuracy_pct']:.2f} %, avg reward {m['avg_reward']:.3f}"
+                  + ("" if ev["completed"] else f"; STOPPED: {ev['events'][0]['kind']}"))
+        print(f"  wrote {out / 'dqn.zip'}, {out / 'dqn.json'}")
+    return 0
+
+
 def cmd_sweep(args: argparse.Namespace) -> int:
     from uavarm.artifacts import dumps
     from uavarm.control.qlearning.sweep import MODES, format_table, run_sweep
@@ -442,9 +498,16 @@ def cmd_track(args: argparse.Namespace) -> int:
 
     scenario, robot, base, source = _track_inputs(args)
     _say(args, f"closed loop of {scenario.name} with the {args.controller} arm controller ...")
+    if args.controller == "dqn":
+        from uavarm.control.dqn import require_deep
+
+        require_deep()
+    elif args.agent:
+        raise UavarmError("--agent applies to --controller dqn")
     res = track_scenario(scenario, base, controller=args.controller, base_source=source,
                          seed=args.seed, episodes=args.episodes, robot=robot,
-                         disturbance=Disturbance.from_spec(scenario.disturbance))
+                         disturbance=Disturbance.from_spec(scenario.disturbance),
+                         agents=args.agent)
     f = res.figures()
     if args.json:
         print(dumps(f))
@@ -550,7 +613,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
     results = run_comparison(tasks, seeds=args.seeds, workers=args.workers,
                              episodes=1500 if args.quick else None,
                              duration=3.0 if args.quick else None,
-                             say=lambda line: _say(args, line))
+                             say=lambda line: _say(args, line), agents=args.agent)
     if args.json:
         print(dumps({"scenario": scenario.name, "seeds": args.seeds, "results": results}))
     else:
@@ -683,6 +746,12 @@ def build_parser() -> argparse.ArgumentParser:
                     "figures.json.")
     tr.add_argument("scenario", nargs="?", default=None,
                     help="scenario file or embedded name (default: default)")
+    tr.add_argument("--agent", choices=("table", "dqn"), default="table",
+                    help="table: tabular Q-learning (default); dqn: Stable-Baselines3's DQN on "
+                         "the Gymnasium environment, closed loop (needs the extra deep: "
+                         "uv sync --extra deep); writes DIR/dqn.zip and DIR/dqn.json")
+    tr.add_argument("--timesteps", type=_episodes, metavar="N",
+                    help="dqn: environment steps in all (default 50000)")
     tr.add_argument("--episodes", type=_episodes, metavar="N",
                     help="episodes (default: scenario's)")
     tr.add_argument("--learning-rate", type=float, metavar="A", help="in (0, 1]")
@@ -701,7 +770,8 @@ def build_parser() -> argparse.ArgumentParser:
                          "epsilon 0.1 (flags above still apply)")
     tr.add_argument("--base", metavar="CSV",
                     help="base trajectory CSV (t,x,z,pitch[,...]) instead of planning one")
-    tr.add_argument("--out", metavar="DIR", help="output folder (default: runs/<scenario>/train)")
+    tr.add_argument("--out", metavar="DIR",
+                    help="output folder (default: runs/<scenario>/train, or .../dqn)")
     tr.add_argument("--checkpoint", metavar="PATH",
                     help="checkpoint file (default: DIR/checkpoint.npz)")
     tr.add_argument("--checkpoint-every", type=int, metavar="N",
@@ -749,8 +819,11 @@ def build_parser() -> argparse.ArgumentParser:
                     "filter, the [disturbance] of the scenario. The base trajectory is "
                     "planned, or read from a CSV or a PX4 log.")
     _track_arguments(tk)
-    tk.add_argument("--controller", choices=ARM_CONTROLLERS, default="rl",
-                    help="arm controller (default: rl)")
+    tk.add_argument("--controller", choices=TRACK_CONTROLLERS, default="rl",
+                    help="arm controller (default: rl; dqn: a trained agent, the extra deep)")
+    tk.add_argument("--agent", metavar="DIR",
+                    help="dqn: the agent's directory (uavarm train --agent dqn --out DIR; "
+                         "default: the one shipped for the robot)")
     tk.set_defaults(func=cmd_track)
 
     ins = sub.add_parser(
@@ -788,6 +861,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="parallel processes (2)")
     cp.add_argument("--quick", action="store_true",
                     help="1500 episodes and 3 s runs: the table's form, not its figures")
+    cp.add_argument("--agent", metavar="DIR",
+                    help="trained dqn agents: DIR/<variant>/dqn.zip (default: those shipped in "
+                         "uavarm/agents; a variant with none, or without the extra deep, has no "
+                         "dqn row and the table says why)")
     cp.add_argument("--json", action="store_true", help="print the rows as JSON")
     cp.add_argument("--quiet", action="store_true", help="no progress on stderr")
     _robot_arguments(cp, urdf=False)

@@ -22,7 +22,7 @@ from numpy.typing import NDArray
 from planners.errors import InvalidParameterError, TrajectoryFileError
 from planners.trajectory import BaseTrajectory
 from uavarm._io import input_problem
-from uavarm.control import ARM_CONTROLLERS
+from uavarm.control import TRACK_CONTROLLERS
 from uavarm.control.arm import ComputedTorqueArm, train_rl_controller
 from uavarm.control.plan_table import PlanTable
 from uavarm.control.thrust import BaseController, BaseGains
@@ -86,11 +86,13 @@ def sim_settings(scenario: Scenario, **overrides: Any) -> SimSettings:
 
 def build_arm_controller(name: str, robot: AerialManipulator, target: Target,
                          base: BaseTrajectory, scenario: Scenario, seed: int, *,
-                         episodes: int | None = None):
+                         episodes: int | None = None, agents: str | os.PathLike | None = None):
     """An arm controller by name: ``rl`` (trained here on ``base``), ``mpc`` (the CasADi MPC
     with the scenario's ``[mpc] horizon``, the target's period, the base loops' frequencies of
-    ``[simulation]`` for its prediction of the base, and the region's elbow branch) or
-    ``baseline``.
+    ``[simulation]`` for its prediction of the base, and the region's elbow branch),
+    ``baseline``, or ``dqn`` (a trained agent: :func:`uavarm.control.dqn.find_agent` in
+    ``agents``, else the one shipped for the scenario's robot; its training figures are the
+    budget it was trained with).
 
     Returns
     -------
@@ -115,7 +117,21 @@ def build_arm_controller(name: str, robot: AerialManipulator, target: Target,
         f = report.figures()
         return ctl, {k: f[k] for k in ("episodes", "train_seconds", "rmse_m", "accuracy_pct",
                                        "dp_rmse_m")}
-    raise SimulationError(f"arm controller {name!r} is not one of {', '.join(ARM_CONTROLLERS)}")
+    if name == "dqn":
+        from uavarm.control.dqn import find_agent, load_agent
+
+        where = find_agent(scenario.robot, agents)
+        if where is None:
+            raise SimulationError(f"no trained dqn agent for {Path(scenario.robot).stem}"
+                                  + (f" in {agents}" if agents else "")
+                                  + "; train one with `uavarm train --agent dqn --out DIR` and "
+                                    "pass --agent DIR")
+        ctl, meta = load_agent(where, scenario, base, robot=robot)
+        return ctl, {"env_steps": meta.get("env_steps"),
+                     "train_seconds": meta.get("train_seconds"), "cores": meta.get("cores"),
+                     "agent": str(where)}
+    raise SimulationError(f"arm controller {name!r} is not one of "
+                          f"{', '.join(TRACK_CONTROLLERS)}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -162,7 +178,8 @@ def track_scenario(scenario: Scenario, base: BaseTrajectory, *, controller: str 
                    episodes: int | None = None, robot: AerialManipulator | None = None,
                    disturbance: Disturbance | None = None,
                    settings: SimSettings | None = None, base_control: str | None = None,
-                   arm_controller=None) -> TrackResult:
+                   arm_controller=None, agents: str | os.PathLike | None = None
+                   ) -> TrackResult:
     """Run a scenario's closed loop on ``base`` with the named arm controller.
 
     The robot is the scenario's with ``[disturbance] arm_mass_scale`` applied; the RL controller
@@ -184,7 +201,8 @@ def track_scenario(scenario: Scenario, base: BaseTrajectory, *, controller: str 
     training = None
     if arm_controller is None:
         arm_controller, training = build_arm_controller(controller, robot, target, base,
-                                                        scenario, seed, episodes=episodes)
+                                                        scenario, seed, episodes=episodes,
+                                                        agents=agents)
     sim_spec = scenario.simulation
     mode = base_control if base_control is not None else sim_spec.base_control
     gains = BaseGains(position_hz=sim_spec.position_hz, attitude_hz=sim_spec.attitude_hz)
@@ -421,14 +439,16 @@ class _TimedArm:
 def compare_controllers(scenario: Scenario, base: BaseTrajectory, *,
                         controllers: tuple[str, ...] = COMPARE_CONTROLLERS,
                         conditions: tuple = COMPARE_CONDITIONS, seed: int | None = None,
-                        episodes: int | None = None, duration: float | None = None
-                        ) -> list[dict[str, Any]]:
+                        episodes: int | None = None, duration: float | None = None,
+                        agents: str | os.PathLike | None = None) -> list[dict[str, Any]]:
     """RL (the Q-learner), the CasADi MPC, the computed-torque baseline and the DP optimum of
     the Q-learner's MDP on the same arm and base motion, under each condition.
 
     Each controller is built once per arm (the RL controller trained on it); every row gives
     RMSE, ADE, accuracy, max torque, control effort (mean sum of squared torques), compute
-    time per step and set-up or training time, and whether the run completed.
+    time per step and set-up or training time, and whether the run completed. A ``dqn``
+    controller is the agent trained once on the nominal arm (its ``setup_s`` is its training
+    time, ``train_env_steps`` its budget); the heavy arm flies that same agent.
     """
     import time
 
@@ -449,8 +469,11 @@ def compare_controllers(scenario: Scenario, base: BaseTrajectory, *,
             if key not in built:
                 began = time.perf_counter()
                 ctl, training = build_arm_controller(name, robot, target, base, scenario, seed,
-                                                     episodes=episodes)
-                built[key] = (ctl, time.perf_counter() - began, training)
+                                                     episodes=episodes, agents=agents)
+                setup = time.perf_counter() - began
+                if name == "dqn":  # the agent's own training time, not its loading
+                    setup = training["train_seconds"]
+                built[key] = (ctl, setup, training)
             ctl, setup, training = built[key]
             timed = _TimedArm(ctl)
             d = replace(base_d, arm_mass_scale=scale, **changes)
@@ -467,7 +490,8 @@ def compare_controllers(scenario: Scenario, base: BaseTrajectory, *,
                 "effort_Nm2": float(np.mean(np.sum(sim.tau_arm ** 2, axis=1))),
                 "step_ms": 1e3 * float(np.median(timed.seconds)) if timed.seconds else None,
                 "setup_s": setup, "max_base_deviation_m": sim.max_base_deviation_m,
-                "max_pitch_rad": sim.max_pitch_rad})
+                "max_pitch_rad": sim.max_pitch_rad,
+                "train_env_steps": training.get("env_steps") if name == "dqn" else None})
             if name == "rl" and training is not None and cond == conditions[0][0]:
                 rows.append({"controller": "dp optimum (grid)", "condition": "grid",
                              "completed": True, "events": [], "rmse_m": training["dp_rmse_m"],
@@ -485,12 +509,21 @@ def _compare_job(payload: tuple) -> dict[str, Any]:
     plan is found) is run on the plan of the scenario's own robot when that keeps the target
     within the variant's reach: the same base motion for both, as in the instability study. The
     result says which plan was flown (``base``) and why."""
-    scenario, urdf, seeds, episodes, duration = payload
+    scenario, urdf, seeds, episodes, duration, agents = payload
+    from uavarm.control.dqn import DEEP_HINT, deep_available, find_agent
     from uavarm.errors import UavarmError
     from uavarm.planning import plan_scenario
 
     sc = replace(scenario, robot=str(urdf))
     variant = Path(urdf).stem
+    controllers, notes = COMPARE_CONTROLLERS, []
+    if find_agent(variant, agents) is None:
+        notes.append(f"dqn: no trained agent for {variant}"
+                     + (f" in {agents}" if agents else ""))
+    elif not deep_available():
+        notes.append(f"dqn: {DEEP_HINT}")
+    else:
+        controllers = (*COMPARE_CONTROLLERS, "dqn")
     try:
         try:
             base, source = plan_scenario(sc).trajectory, "its own plan"
@@ -504,14 +537,14 @@ def _compare_job(payload: tuple) -> dict[str, Any]:
             source = f"the {Path(scenario.robot).stem} plan (its own failed: {own})"
         rows = []
         for s in range(seeds):
-            for r in compare_controllers(sc, base, seed=sc.seed + s,
-                                         episodes=episodes, duration=duration):
+            for r in compare_controllers(sc, base, controllers=controllers, seed=sc.seed + s,
+                                         episodes=episodes, duration=duration, agents=agents):
                 rows.append({"variant": variant, "seed": sc.seed + s, **r})
         return {"variant": variant, "scenario": scenario.name, "rows": rows, "error": None,
-                "base": source}
+                "base": source, "notes": notes}
     except (UavarmError, SimulationError, ValueError) as exc:
         return {"variant": variant, "scenario": scenario.name, "rows": [],
-                "error": f"{type(exc).__name__}: {exc}", "base": None}
+                "error": f"{type(exc).__name__}: {exc}", "base": None, "notes": notes}
 
 
 def _compare_worker(payload: tuple) -> dict[str, Any]:
@@ -527,7 +560,8 @@ def _compare_worker(payload: tuple) -> dict[str, Any]:
 
 def run_comparison(tasks: list[tuple[Scenario, Path]], *, seeds: int = 1, workers: int = 2,
                    episodes: int | None = None, duration: float | None = None,
-                   say=lambda line: None) -> list[dict[str, Any]]:
+                   say=lambda line: None, agents: str | os.PathLike | None = None
+                   ) -> list[dict[str, Any]]:
     """:func:`compare_controllers` on every (scenario, URDF) task, each URDF planned with its
     own arm on its scenario, in ``workers`` spawned processes; one result per task with its
     rows or its error."""
@@ -535,7 +569,8 @@ def run_comparison(tasks: list[tuple[Scenario, Path]], *, seeds: int = 1, worker
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
     urdfs = [u for _, u in tasks]
-    jobs = [(sc, Path(u).resolve(), seeds, episodes, duration) for sc, u in tasks]
+    agents = None if agents is None else str(Path(agents).resolve())
+    jobs = [(sc, Path(u).resolve(), seeds, episodes, duration, agents) for sc, u in tasks]
     out: list[dict[str, Any]] = []
     if workers <= 1:
         for k, job in enumerate(jobs, start=1):
@@ -575,6 +610,13 @@ def format_comparison(results: list[dict[str, Any]]) -> str:
             lines.append(f"{res['variant']:<24}task: scenario {res['scenario']}")
         if res.get("base") and res["base"] != "its own plan":
             lines.append(f"{res['variant']:<24}flies {res['base']}")
+        for note in res.get("notes", []):
+            lines.append(f"{res['variant']:<24}{note}")
+        budget = next((r for r in res["rows"] if r.get("train_env_steps")), None)
+        if budget is not None:
+            lines.append(f"{res['variant']:<24}dqn: trained {budget['train_env_steps']} env "
+                         f"steps in {budget['setup_s']:.0f} s (setup[s] of its rows; the heavy "
+                         f"arm flies the nominal arm's agent)")
         for (cond, ctl), rows in groups.items():
             def mean(key, rows=rows):
                 vals = [r[key] for r in rows if r[key] is not None]

@@ -1,0 +1,119 @@
+"""The deep Q-network (the extra deep): the shipped agents reach the goal in the closed loop on
+seeds the training never saw, training is deterministic by seed and resumes, the CLI reports the
+tabular learner's keys, and a missing extra, a wrong arm or a mismatched resume are refused."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from planners.trajectory import BaseTrajectory
+from uavarm.cli import main
+from uavarm.control.dqn import (
+    SHIPPED_AGENTS,
+    DqnSettings,
+    TrainingInterrupted,
+    find_agent,
+    load_agent,
+    train_dqn,
+)
+from uavarm.errors import UavarmError
+from uavarm.experiments import sim_settings, track_scenario
+from uavarm.scenario import load_scenario, scenario_for_robot
+
+pytest.importorskip("stable_baselines3", reason="the extra deep: uv sync --extra deep")
+
+PLAN = Path(__file__).parent / "data" / "default_plan.csv"
+TINY = dict(timesteps=300, learning_starts=50, batch_size=32, buffer_size=2000,
+            eval_every=0, checkpoint_every=150, net_arch=(16, 16), target_update_interval=100)
+
+
+@pytest.fixture(scope="module")
+def default():
+    return load_scenario(None), BaseTrajectory.from_csv(PLAN)
+
+
+@pytest.mark.parametrize("mode", ["prescribed", "free"])
+def test_the_shipped_default_agent_meets_the_goal_in_the_closed_loop(default, mode):
+    """>= 97 % accuracy (the issue's goal) on an evaluation seed not trained on."""
+    sc, base = default
+    where = find_agent(sc.robot)
+    assert where is not None and where.parent == SHIPPED_AGENTS
+    arm, meta = load_agent(where, sc, base)
+    assert meta["seed"] != 20_002 and meta["env_steps"] <= 200_000
+    r = track_scenario(sc, base, arm_controller=arm, seed=20_002,
+                       settings=sim_settings(sc, base_mode=mode))
+    assert r.sim.completed, r.sim.events
+    assert r.sim.metrics.accuracy_pct >= 97.0, r.sim.metrics
+
+
+def test_an_agent_for_another_arm_is_refused(default):
+    sc, base = default
+    three = scenario_for_robot("quadrotor_3link")
+    with pytest.raises(UavarmError, match="observes 24 entries"):
+        load_agent(find_agent(sc.robot), three, base)
+    with pytest.raises(UavarmError, match="no saved agent"):
+        load_agent(PLAN.parent, sc, base)
+
+
+def _weights(model):
+    return np.concatenate([p.detach().numpy().ravel() for p in model.policy.parameters()])
+
+
+def test_training_is_deterministic_by_seed_and_resumes(default, tmp_path):
+    sc, base = default
+    s = DqnSettings(**TINY)
+    a = train_dqn(sc, base, tmp_path / "a", s, seed=3, eval_seeds=())
+    b = train_dqn(sc, base, tmp_path / "b", s, seed=3, eval_seeds=())
+    np.testing.assert_array_equal(_weights(a.model), _weights(b.model))
+    # the library collects train_freq steps of n_envs transitions at a time
+    over = s.train_freq * s.n_envs
+    assert 300 <= a.env_steps < 300 + over and (tmp_path / "a" / "dqn.zip").is_file()
+    assert not (tmp_path / "a" / "checkpoint.zip").exists()  # gone once the run is done
+    # stopped halfway (as by Ctrl-C): the checkpoint is there, a resume finishes the run
+    with pytest.raises(TrainingInterrupted):
+        train_dqn(sc, base, tmp_path / "c", s, seed=3, eval_seeds=(), stop_at=150)
+    assert (tmp_path / "c" / "checkpoint.zip").is_file()
+    state = json.loads((tmp_path / "c" / "checkpoint.json").read_text())
+    assert 150 <= state["env_steps"] < 300
+    other = DqnSettings(**{**TINY, "gamma": 0.5})
+    with pytest.raises(UavarmError, match="settings"):
+        train_dqn(sc, base, tmp_path / "c", other, seed=3, eval_seeds=(), resume=True)
+    c = train_dqn(sc, base, tmp_path / "c", s, seed=3, eval_seeds=(), resume=True)
+    assert 300 <= c.env_steps < 300 + over
+    with pytest.raises(UavarmError, match="no checkpoint"):
+        train_dqn(sc, base, tmp_path / "c", s, seed=3, eval_seeds=(), resume=True)
+
+
+def test_cli_trains_and_reports_the_tabular_learner_s_keys(tmp_path, capsys):
+    code = main(["train", "--bins", "11", "--episodes", "200", "--base", str(PLAN), "--out",
+                 str(tmp_path / "table"), "--json", "--quiet"])
+    assert code == 0
+    table = json.loads(capsys.readouterr().out)
+    code = main(["train", "--agent", "dqn", "--timesteps", "300", "--base", str(PLAN), "--out",
+                 str(tmp_path / "dqn"), "--json", "--quiet"])
+    assert code == 0
+    deep = json.loads(capsys.readouterr().out)
+    assert set(table) - {"dynamics", "mdp"} <= set(deep), set(table) - set(deep)
+    assert 300 <= deep["env_steps"] < 310 and deep["agent"] == "dqn"
+    assert (tmp_path / "dqn" / "dqn.zip").is_file()
+    # a second run over the first's folder with a checkpoint left needs --resume or --force
+    (tmp_path / "dqn" / "checkpoint.zip").write_bytes(b"")
+    assert main(["train", "--agent", "dqn", "--base", str(PLAN), "--out",
+                 str(tmp_path / "dqn"), "--quiet"]) == 2
+    assert "--resume" in capsys.readouterr().err
+    assert main(["train", "--agent", "dqn", "--bins", "9", "--base", str(PLAN)]) == 2
+    assert "tabular options" in capsys.readouterr().err
+
+
+def test_without_the_extra_the_cli_says_how_to_install_it(monkeypatch, capsys):
+    monkeypatch.setitem(sys.modules, "stable_baselines3", None)  # import fails
+    assert main(["train", "--agent", "dqn", "--base", str(PLAN)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "uv sync --extra deep" in err and len(err.splitlines()) == 1
+    assert main(["track", "--controller", "dqn", "--base-trajectory", str(PLAN)]) == 2
+    assert "uv sync --extra deep" in capsys.readouterr().err
