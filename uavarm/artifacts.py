@@ -235,3 +235,69 @@ def write_plan(sp, out: str | os.PathLike[str], figures: dict[str, Any],
         plots.save(plots.plan_figure(sp), tmp / "plan.png")
         (tmp / "plan.json").write_text(dumps(figures) + "\n", encoding="utf-8")
     return Path(out)
+
+
+# ---------------------------------------------------------------------- recorded runs
+#: The files that show a folder is a run (``uavarm track --out``).
+RUN_FILES = ("run.csv", "run.json")
+
+
+def run_columns(n_arm: int) -> list[str]:
+    """The columns of a run's CSV (SI units in the names), for an arm of ``n_arm`` joints."""
+    state = ["x_m", "z_m", "pitch_rad", "xd_mps", "zd_mps", "pitchd_radps"]
+    arm = range(1, n_arm + 1)
+    return (["t_s"] + state + [f"est_{c}" for c in state] + [f"plan_{c}" for c in state]
+            + [f"q{k}_rad" for k in arm] + [f"qd{k}_radps" for k in arm]
+            + [f"tau{k}_Nm" for k in arm]
+            + ["thrust_front_N", "thrust_rear_N", "wind_x_N", "wind_z_N", "ee_x_m", "ee_z_m",
+               "target_x_m", "target_z_m"])
+
+
+def run_table(sim) -> np.ndarray:
+    """The base-rate log of a :class:`~uavarm.sim.SimResult` as the rows of :func:`run_columns`."""
+    return np.column_stack([sim.t, sim.base, sim.base_estimate, sim.base_plan, sim.q[:, 3:],
+                            sim.v[:, 3:], sim.tau_arm, sim.thrusts, sim.wind, sim.ee,
+                            sim.target])
+
+
+def run_meta(scenario, sim, **extra: Any) -> dict[str, Any]:
+    """What a run's JSON says besides its figures: where its scenario and robot are (so that
+    ``uavarm animate`` can draw the obstacles and the region), the controllers and the events.
+    """
+    return {"scenario": scenario.name, "scenario_source": scenario.source,
+            "robot": scenario.robot, "base_dir": str(scenario.base_dir),
+            "lock": [list(p) for p in scenario.lock],
+            "completed": sim.completed, "figures": sim.figures(), **extra}
+
+
+def write_run_files(folder: Path, stem: str, sim, meta: dict[str, Any]) -> list[Path]:
+    """``stem.csv`` (every base-rate sample: state, estimate, plan, arm, torques, thrusts, wind,
+    EE and target), ``stem_events.csv`` and ``stem.json`` into ``folder`` (a staging folder or
+    the report's), each atomically. ``stem`` must be a safe name."""
+    from uavarm._io import write_text_atomic
+
+    if why := unsafe_name(stem):
+        raise OutputError(f"run name {why}")
+    n_arm = sim.tau_arm.shape[1]
+    rows = run_table(sim)
+    lines = [",".join(run_columns(n_arm))]
+    lines += [",".join(f"{v:.9g}" for v in row) for row in rows.tolist()]
+    paths = [write_text_atomic(folder / f"{stem}.csv", "\n".join(lines) + "\n")]
+    ev = ["t_s,kind,detail"] + [f"{e.t:.9g},{e.kind},\"{e.detail.replace(chr(34), chr(39))}\""
+                                 for e in sim.events]
+    paths.append(write_text_atomic(folder / f"{stem}_events.csv", "\n".join(ev) + "\n"))
+    paths.append(write_text_atomic(folder / f"{stem}.json", dumps(meta) + "\n"))
+    return paths
+
+
+def write_run(out: str | os.PathLike[str], runs: dict[str, tuple[Any, dict[str, Any]]],
+              summary: dict[str, Any] | None = None) -> Path:
+    """Write the runs ``{name: (sim, meta)}`` into ``out`` (replaced whole; a folder that no
+    stage wrote is refused): one ``run`` gives ``run.csv``, ``run_events.csv``, ``run.json``;
+    several give those files per name, and ``summary.json`` when ``summary`` is given."""
+    with staged_dir(out, owns=RUN_FILES) as tmp:
+        for name, (sim, meta) in runs.items():
+            write_run_files(tmp, name, sim, meta)
+        if summary is not None:
+            (tmp / "summary.json").write_text(dumps(summary) + "\n", encoding="utf-8")
+    return Path(out)

@@ -252,8 +252,13 @@ def cmd_plan(args: argparse.Namespace) -> int:
                            owns=PLAN_FILES)
     _say(args, f"planning {scenario.name} ...")
     began = time.perf_counter()
-    sp = plan_scenario(scenario, seed=args.seed, algorithm=args.planner)
+    robot = scenario.load_robot()
+    sp = plan_scenario(scenario, robot, seed=args.seed, algorithm=args.planner)
     figures = plan_figures(sp, time.perf_counter() - began)
+    from uavarm import plan_cache
+
+    key = plan_cache.plan_key(scenario, robot, seed=args.seed, algorithm=args.planner)
+    plan_cache.store(key, sp.trajectory)  # what track, train and compare reuse
     home = tuple(args.home) if args.home else DEFAULT_HOME
     write_plan(sp, out, figures, home=home, heading_deg=args.heading)
     if args.json:
@@ -285,10 +290,10 @@ def _learning_inputs(args: argparse.Namespace):
         except (TrajectoryFileError, ValueError) as exc:
             raise UavarmError(f"--base: {exc}") from None
     else:
-        from uavarm.planning import plan_scenario
+        from uavarm.plan_cache import planned_trajectory
 
-        _say(args, f"planning the base trajectory of {scenario.name} ...")
-        base = plan_scenario(scenario, robot).trajectory
+        base, _hit = planned_trajectory(scenario, robot, replan=args.replan,
+                                        say=lambda line: _say(args, line))
     return scenario, robot, target, base
 
 
@@ -437,10 +442,10 @@ def _track_inputs(args: argparse.Namespace):
                                     heading_deg=args.log_heading)
         source = str(args.base_trajectory)
     else:
-        from uavarm.planning import plan_scenario
+        from uavarm.plan_cache import planned_trajectory
 
-        _say(args, f"planning the base trajectory of {scenario.name} ...")
-        base = plan_scenario(scenario, robot).trajectory
+        base, _hit = planned_trajectory(scenario, robot, replan=args.replan,
+                                        say=lambda line: _say(args, line))
         source = "plan"
     return scenario, robot, base, source
 
@@ -450,12 +455,18 @@ def cmd_track(args: argparse.Namespace) -> int:
     from uavarm.disturbance import Disturbance
     from uavarm.experiments import track_scenario
 
+    out = _run_out(args)
     scenario, robot, base, source = _track_inputs(args)
     _say(args, f"closed loop of {scenario.name} with the {args.controller} arm controller ...")
     res = track_scenario(scenario, base, controller=args.controller, base_source=source,
                          seed=args.seed, episodes=args.episodes, robot=robot,
                          disturbance=Disturbance.from_spec(scenario.disturbance))
     f = res.figures()
+    if out is not None:
+        from uavarm.artifacts import run_meta, write_run
+
+        write_run(out, {"run": (res.sim, run_meta(scenario, res.sim, **f))})
+        _say(args, f"wrote {out}/ (run.csv, run_events.csv, run.json)")
     if args.json:
         print(dumps(f))
     else:
@@ -491,18 +502,36 @@ def cmd_instability(args: argparse.Namespace) -> int:
     from uavarm.artifacts import dumps
     from uavarm.experiments import format_instability_table, instability_experiment
 
+    out = _run_out(args)
     scenario, _robot, base, _source = _track_inputs(args)
     _say(args, f"running the instability study (nominal and x{args.heavy_scale:g} arm, 2 base "
                f"controls, 2 pose sources) ...")
     res = instability_experiment(scenario, base, controllers=tuple(args.controllers),
                                  episodes=args.episodes, seed=args.seed,
                                  heavy_scale=args.heavy_scale)
+    summary = {"rows": res.rows(), "goals": res.goals(), "hover_moment": res.moments,
+               "heavy_scale": res.heavy_scale}
+    if out is not None:
+        from uavarm.artifacts import run_meta, write_run
+
+        write_run(out, {c.name: (c.sim, run_meta(scenario, c.sim, case=c.name))
+                        for c in res.cases}, summary)
+        _say(args, f"wrote {out}/ ({len(res.cases)} runs: NAME.csv, NAME_events.csv, "
+                   f"NAME.json; summary.json)")
     if args.json:
-        print(dumps({"rows": res.rows(), "goals": res.goals(), "hover_moment": res.moments,
-                     "heavy_scale": res.heavy_scale}))
+        print(dumps(summary))
     else:
         print(format_instability_table(res))
     return 0
+
+
+def _run_out(args: argparse.Namespace) -> Path | None:
+    """``--out`` of a run, checked before any work (None: no files)."""
+    from uavarm.artifacts import RUN_FILES, check_output_dir
+
+    if not args.out:
+        return None
+    return check_output_dir(args.out, owns=RUN_FILES)
 
 
 def _track_arguments(p: argparse.ArgumentParser) -> None:
@@ -530,9 +559,21 @@ def _track_arguments(p: argparse.ArgumentParser) -> None:
                    help="override [simulation]")
     p.add_argument("--seed", type=_seed, help="seed (default: the scenario's)")
     p.add_argument("--episodes", type=_episodes, metavar="N", help="Q-learning episodes for rl")
+    p.add_argument("--out", metavar="DIR",
+                   help="write the run into DIR: every base-rate sample (state, estimate, plan, "
+                        "arm angles and rates, torques, thrusts, wind, EE, target) as CSV, the "
+                        "events as CSV, the figures of merit as JSON (an existing DIR is "
+                        "replaced only if uavarm wrote it); `uavarm animate DIR` plays it")
+    _replan_argument(p)
     p.add_argument("--json", action="store_true", help="print the figures as JSON")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
     _robot_arguments(p)
+
+
+def _replan_argument(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--replan", action="store_true",
+                   help="plan the base trajectory again instead of reusing the cached plan "
+                        "(kept by a hash of the scenario, URDF, seed and versions)")
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
@@ -557,10 +598,28 @@ def cmd_compare(args: argparse.Namespace) -> int:
                  for n in variant_names()]
     if args.allow_no_hover:
         tasks = [(replace(sc, uav=replace(sc.uav, allow_no_hover=True)), u) for sc, u in tasks]
-    results = run_comparison(tasks, seeds=args.seeds, workers=args.workers,
-                             episodes=1500 if args.quick else None,
-                             duration=3.0 if args.quick else None,
-                             say=lambda line: _say(args, line))
+    out = _run_out(args)
+    import contextlib
+
+    from uavarm.artifacts import RUN_FILES, staged_dir
+
+    with staged_dir(out, owns=RUN_FILES) if out is not None else \
+            contextlib.nullcontext() as tmp:
+        results = run_comparison(tasks, seeds=args.seeds, workers=args.workers,
+                                 episodes=1500 if args.quick else None,
+                                 duration=3.0 if args.quick else None,
+                                 say=lambda line: _say(args, line), replan=args.replan,
+                                 out=tmp)
+        if tmp is not None:
+            from uavarm.artifacts import dumps as _dumps
+
+            (tmp / "summary.json").write_text(_dumps({"scenario": scenario.name,
+                                                      "seeds": args.seeds,
+                                                      "results": results}) + "\n",
+                                              encoding="utf-8")
+    if out is not None:
+        _say(args, f"wrote {out}/ (one NAME.csv, NAME_events.csv, NAME.json per run; "
+                   f"summary.json)")
     if args.json:
         print(dumps({"scenario": scenario.name, "seeds": args.seeds, "results": results}))
     else:
@@ -570,6 +629,34 @@ def cmd_compare(args: argparse.Namespace) -> int:
         print(f"uavarm: error: {len(failed)} of {len(results)} variants failed: "
               f"{', '.join(failed)}", file=sys.stderr)
         return 1
+    return 0
+
+
+def cmd_animate(args: argparse.Namespace) -> int:
+    from uavarm.animate import animate, check_video_path, load_run
+
+    runs = [load_run(p) for p in [args.run, *(args.compare or [])]]
+    if args.out:
+        out = Path(args.out)
+    else:  # beside the first run: DIR/animation.mp4, or NAME.mp4 beside NAME.csv
+        first = runs[0].path
+        stem = "animation" if first.name == "run.csv" else first.stem
+        out = first.parent / f"{stem}{'_compare' if args.compare else ''}.mp4"
+    check_video_path(out)
+    progress = None
+    if sys.stderr.isatty() and not args.quiet and not args.json:
+        def progress(k: int, n: int) -> None:
+            print(f"\rframe {k}/{n}", end="" if k < n else "\n", file=sys.stderr, flush=True)
+    info = animate(runs, out, fps=args.fps, width=args.width, height=args.height,
+                   speed=args.speed, poster=not args.no_poster, progress=progress)
+    if args.json:
+        from uavarm.artifacts import dumps
+
+        print(dumps(info.as_dict()))
+    else:
+        print(f"wrote {info.path} ({info.frames} frames, {info.width}x{info.height} px at "
+              f"{info.fps:g} fps, {info.duration_s:.1f} s, {info.bytes / 1e3:.0f} kB)"
+              + (f" and its poster {info.poster}" if info.poster else ""))
     return 0
 
 
@@ -718,6 +805,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="write a checkpoint every N episodes (Ctrl-C always writes one)")
     tr.add_argument("--resume", action="store_true", help="continue from the checkpoint")
     tr.add_argument("--force", action="store_true", help="start over over an old checkpoint")
+    _replan_argument(tr)
     tr.add_argument("--json", action="store_true", help="print the figures as JSON")
     tr.add_argument("--quiet", action="store_true", help="no progress on stderr")
     _robot_arguments(tr)
@@ -745,6 +833,7 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--eval-every", type=_episodes, metavar="N",
                     help="evaluate the greedy policy every N episodes (default: episodes / 100)")
     sw.add_argument("--base", metavar="CSV", help="base trajectory CSV instead of planning one")
+    _replan_argument(sw)
     sw.add_argument("--json", action="store_true", help="print the rows as JSON")
     sw.add_argument("--quiet", action="store_true", help="no progress on stderr")
     _robot_arguments(sw)
@@ -798,10 +887,46 @@ def build_parser() -> argparse.ArgumentParser:
                     help="parallel processes (2)")
     cp.add_argument("--quick", action="store_true",
                     help="1500 episodes and 3 s runs: the table's form, not its figures")
+    cp.add_argument("--out", metavar="DIR",
+                    help="write every run into DIR (VARIANT_sSEED_CONTROLLER_CONDITION.csv, "
+                         "_events.csv and .json) and the rows as summary.json (an existing DIR "
+                         "is replaced only if uavarm wrote it)")
+    _replan_argument(cp)
     cp.add_argument("--json", action="store_true", help="print the rows as JSON")
     cp.add_argument("--quiet", action="store_true", help="no progress on stderr")
     _robot_arguments(cp, urdf=False)
     cp.set_defaults(func=cmd_compare)
+
+    an = sub.add_parser(
+        "animate", help="render a recorded run as a video (MP4 H.264 or WebM VP9)",
+        description="Draw a run that track, instability, compare (--out DIR) or report wrote, "
+                    "frame by frame from its recorded states (nothing is simulated again), to "
+                    "scale in the world frame: the body and rotor arms, thrust arrows scaled to "
+                    "the thrusts, the arm's links and joints, the EE with its target and their "
+                    "trails, the obstacles and the feasible region's slice at that time, a "
+                    "clock. --compare plays several runs side by side on one time base (a run "
+                    "that stopped holds its last state, marked STOPPED). Encoded by the ffmpeg "
+                    "that imageio-ffmpeg ships; written to a temporary file, then renamed.")
+    an.add_argument("run", help="a run folder (run.csv and run.json) or a run's CSV (its JSON "
+                                "beside it)")
+    an.add_argument("--compare", nargs="+", metavar="RUN",
+                    help="more runs to play beside the first (e.g. mpc and baseline)")
+    an.add_argument("--out", metavar="FILE",
+                    help="the video: .mp4 (H.264) or .webm (VP9) (default: beside the run, "
+                         "DIR/animation.mp4 or NAME.mp4)")
+    an.add_argument("--fps", type=_positive_float, default=10.0,
+                    help="frames per second of the video (default 10)")
+    an.add_argument("--speed", type=_positive_float, default=1.0,
+                    help="run seconds per video second (default 1: real time)")
+    an.add_argument("--width", type=int, default=480, metavar="PX",
+                    help="width of each panel [px], even (default 480)")
+    an.add_argument("--height", type=int, default=360, metavar="PX",
+                    help="height [px], even (default 360)")
+    an.add_argument("--no-poster", action="store_true",
+                    help="do not write the poster frame (FILE with .png)")
+    an.add_argument("--json", action="store_true", help="print what was written as JSON")
+    an.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    an.set_defaults(func=cmd_animate)
 
     i = sub.add_parser("info", help="summarise a URDF variant: joints, limits, masses, reach",
                        description="Load a URDF (a shipped variant's name, e.g. quadrotor_2link, "

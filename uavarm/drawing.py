@@ -25,6 +25,7 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, FancyArrow, Polygon, Rectangle
 from numpy.typing import NDArray
 
@@ -135,6 +136,17 @@ def _rings(region) -> list[NDArray]:
     return [np.asarray(r, dtype=float) for r in region]
 
 
+def _patch(ax: Axes, patch):
+    """Add ``patch`` in data coordinates without autoscaling (the view sets the limits; the
+    autoscale walk over a region's many vertices would cost more than the drawing)."""
+    return ax.add_artist(patch)
+
+
+def _line(ax: Axes, x, y, **kw) -> Line2D:
+    """A line in data coordinates, added without autoscaling (see :func:`_patch`)."""
+    return ax.add_artist(Line2D(x, y, **kw))
+
+
 def draw_scene(ax: Axes, robot: AerialManipulator, snap: Snapshot, *,
                view: tuple[float, float, float, float] | None = None,
                thrust_scale: float = THRUST_SCALE, clock: bool = True,
@@ -178,7 +190,7 @@ def draw_scene(ax: Axes, robot: AerialManipulator, snap: Snapshot, *,
 
     for ring in _rings(snap.region):
         if len(ring) >= 3:
-            add(ax.add_patch(Polygon(ring, closed=True, fc=COLORS["region"], ec=COLORS["region"],
+            add(_patch(ax, Polygon(ring, closed=True, fc=COLORS["region"], ec=COLORS["region"],
                                      alpha=0.12, lw=0.8, zorder=1)))
     for obs in snap.obstacles:
         c = obs.position(float(snap.t))
@@ -188,12 +200,12 @@ def draw_scene(ax: Axes, robot: AerialManipulator, snap: Snapshot, *,
             w, h = obs.size
             patch = Rectangle((c[0] - w / 2, c[1] - h / 2), w, h, fc=COLORS["obstacle"],
                               ec="none", alpha=0.8, zorder=2)
-        add(ax.add_patch(patch))
+        add(_patch(ax, patch))
     for key in ("target_trail", "ee_trail"):
         tr = getattr(snap, key)
         if tr is not None and len(tr) > 1:
             tr = np.asarray(tr, dtype=float)
-            add(ax.plot(tr[:, 0], tr[:, 1], color=COLORS[key], lw=1.5, zorder=3)[0])
+            add(_line(ax, tr[:, 0], tr[:, 1], color=COLORS[key], lw=1.5, zorder=3))
 
     # body, rotor arms and rotors (body frame -> world)
     base = q[:3]
@@ -201,24 +213,24 @@ def draw_scene(ax: Axes, robot: AerialManipulator, snap: Snapshot, *,
     hb = BODY_HALF_HEIGHT
     body = robot.body_to_world(base, [[-r_arm / 2, -hb], [r_arm / 2, -hb], [r_arm / 2, hb],
                                       [-r_arm / 2, hb]])
-    add(ax.add_patch(Polygon(body, closed=True, fc=COLORS["body"], ec="none", zorder=4)))
+    add(_patch(ax, Polygon(body, closed=True, fc=COLORS["body"], ec="none", zorder=4)))
     arms = robot.body_to_world(base, [[-r_arm, 0.0], [r_arm, 0.0]])
-    add(ax.plot(arms[:, 0], arms[:, 1], color=COLORS["rotor"], lw=2.5, zorder=4,
-                solid_capstyle="butt")[0])
+    add(_line(ax, arms[:, 0], arms[:, 1], color=COLORS["rotor"], lw=2.5, zorder=4,
+              solid_capstyle="butt"))
     up = robot.body_to_world((0.0, 0.0, base[2]), [0.0, 1.0])  # body z in the world
     for k, sx in enumerate((r_arm, -r_arm)):  # front (body +x), rear
         disc = robot.body_to_world(base, [[sx - ROTOR_HALF_SPAN, ROTOR_RISE],
                                           [sx + ROTOR_HALF_SPAN, ROTOR_RISE]])
-        add(ax.plot(disc[:, 0], disc[:, 1], color=COLORS["rotor"], lw=3.0, zorder=4,
-                    solid_capstyle="round")[0])
+        add(_line(ax, disc[:, 0], disc[:, 1], color=COLORS["rotor"], lw=3.0, zorder=4,
+                  solid_capstyle="round"))
         mast = robot.body_to_world(base, [[sx, 0.0], [sx, ROTOR_RISE]])
-        add(ax.plot(mast[:, 0], mast[:, 1], color=COLORS["rotor"], lw=1.5, zorder=4)[0])
+        add(_line(ax, mast[:, 0], mast[:, 1], color=COLORS["rotor"], lw=1.5, zorder=4))
         if snap.thrusts is not None:
             f = float(np.asarray(snap.thrusts, dtype=float)[k])
             length = max(0.0, f) * thrust_scale
             if length > 1e-6:
                 p = robot.body_to_world(base, [sx, ROTOR_RISE])
-                add(ax.add_patch(FancyArrow(p[0], p[1], up[0] * length, up[1] * length,
+                add(_patch(ax, FancyArrow(p[0], p[1], up[0] * length, up[1] * length,
                                             width=0.02, head_width=0.06,
                                             head_length=min(0.05, 0.5 * length),
                                             length_includes_head=True, fc=COLORS["thrust"],
@@ -227,16 +239,17 @@ def draw_scene(ax: Axes, robot: AerialManipulator, snap: Snapshot, *,
     # arm: body centre -> shoulder -> joints -> EE, from the model's kinematics
     pts = arm_points(robot, q)
     chain = np.vstack((base[:2], pts))
-    add(ax.plot(chain[1:, 0], chain[1:, 1], color=COLORS["link"], lw=3.5, zorder=6,
-                solid_capstyle="round")[0])
-    add(ax.plot(chain[:2, 0], chain[:2, 1], color=COLORS["body"], lw=2.5, zorder=5)[0])
-    add(ax.plot(pts[:-1, 0], pts[:-1, 1], "o", ms=5, mfc="white", mec=COLORS["joint"],
-                mew=1.5, zorder=7)[0])
+    add(_line(ax, chain[1:, 0], chain[1:, 1], color=COLORS["link"], lw=3.5, zorder=6,
+              solid_capstyle="round"))
+    add(_line(ax, chain[:2, 0], chain[:2, 1], color=COLORS["body"], lw=2.5, zorder=5))
+    add(_line(ax, pts[:-1, 0], pts[:-1, 1], ls="none", marker="o", ms=5, mfc="white",
+              mec=COLORS["joint"], mew=1.5, zorder=7))
     if snap.target is not None:
         tg = np.asarray(snap.target, dtype=float)
-        add(ax.plot([tg[0]], [tg[1]], "x", ms=9, mew=2.0, color=COLORS["target"], zorder=8)[0])
-    add(ax.plot([pts[-1, 0]], [pts[-1, 1]], "o", ms=7, mfc=COLORS["ee"], mec="none",
-                zorder=9)[0])
+        add(_line(ax, [tg[0]], [tg[1]], ls="none", marker="x", ms=9, mew=2.0,
+                  color=COLORS["target"], zorder=8))
+    add(_line(ax, [pts[-1, 0]], [pts[-1, 1]], ls="none", marker="o", ms=7, mfc=COLORS["ee"],
+              mec="none", zorder=9))
     if clock:
         add(ax.text(0.02, 0.97, f"t = {float(snap.t):5.2f} s", transform=ax.transAxes,
                     ha="left", va="top", fontsize=10, family="monospace", zorder=10))

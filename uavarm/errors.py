@@ -49,3 +49,8 @@ class SimulationError(UavarmError, ValueError):
     """Closed-loop settings or inputs are unusable: a rate that does not divide the physics rate,
     a negative noise, an unknown mode or controller, a base trajectory that does not cover the
     target or leaves the arm's reach, a flight log that cannot be used."""
+
+
+class AnimationError(UavarmError, ValueError):
+    """A run cannot be read or rendered as a video (a missing file or column, no encoder, an
+    output that cannot be written)."""

@@ -207,6 +207,11 @@ class InstabilityCase:
     pose: str  # "true" or "estimated"
     sim: SimResult
 
+    @property
+    def name(self) -> str:
+        """The case as a file name: ``controller_arm_basecontrol_pose``."""
+        return f"{self.controller}_{self.arm}_{self.base_control}_{self.pose}"
+
     def row(self) -> dict[str, Any]:
         m = self.sim.metrics
         return {"controller": self.controller, "arm": self.arm,
@@ -421,14 +426,16 @@ class _TimedArm:
 def compare_controllers(scenario: Scenario, base: BaseTrajectory, *,
                         controllers: tuple[str, ...] = COMPARE_CONTROLLERS,
                         conditions: tuple = COMPARE_CONDITIONS, seed: int | None = None,
-                        episodes: int | None = None, duration: float | None = None
+                        episodes: int | None = None, duration: float | None = None,
+                        keep: dict[tuple[str, str], SimResult] | None = None
                         ) -> list[dict[str, Any]]:
     """RL (the Q-learner), the CasADi MPC, the computed-torque baseline and the DP optimum of
     the Q-learner's MDP on the same arm and base motion, under each condition.
 
     Each controller is built once per arm (the RL controller trained on it); every row gives
     RMSE, ADE, accuracy, max torque, control effort (mean sum of squared torques), compute
-    time per step and set-up or training time, and whether the run completed.
+    time per step and set-up or training time, and whether the run completed. ``keep``, when
+    given, receives every run's :class:`SimResult` by (controller, condition).
     """
     import time
 
@@ -458,6 +465,8 @@ def compare_controllers(scenario: Scenario, base: BaseTrajectory, *,
                            base_control=BaseController(robot, tab, sim_spec.base_control,
                                                        gains),
                            seed=seed, duration=duration)
+            if keep is not None:
+                keep[(name, cond)] = sim
             m = sim.metrics
             rows.append({
                 "controller": name, "condition": cond, "completed": sim.completed,
@@ -485,18 +494,18 @@ def _compare_job(payload: tuple) -> dict[str, Any]:
     plan is found) is run on the plan of the scenario's own robot when that keeps the target
     within the variant's reach: the same base motion for both, as in the instability study. The
     result says which plan was flown (``base``) and why."""
-    scenario, urdf, seeds, episodes, duration = payload
+    scenario, urdf, seeds, episodes, duration, replan, out = payload
     from uavarm.errors import UavarmError
-    from uavarm.planning import plan_scenario
+    from uavarm.plan_cache import planned_trajectory
 
     sc = replace(scenario, robot=str(urdf))
     variant = Path(urdf).stem
     try:
         try:
-            base, source = plan_scenario(sc).trajectory, "its own plan"
+            base, source = planned_trajectory(sc, replan=replan)[0], "its own plan"
         except UavarmError as own:
             try:
-                base = plan_scenario(scenario).trajectory
+                base = planned_trajectory(scenario, replan=replan)[0]
                 check_base_trajectory(sc.load_robot(), sc.build_target(), base,
                                       f"the {Path(scenario.robot).stem} plan")
             except (UavarmError, SimulationError):
@@ -504,9 +513,19 @@ def _compare_job(payload: tuple) -> dict[str, Any]:
             source = f"the {Path(scenario.robot).stem} plan (its own failed: {own})"
         rows = []
         for s in range(seeds):
+            sims: dict[tuple[str, str], SimResult] | None = {} if out is not None else None
             for r in compare_controllers(sc, base, seed=sc.seed + s,
-                                         episodes=episodes, duration=duration):
+                                         episodes=episodes, duration=duration, keep=sims):
                 rows.append({"variant": variant, "seed": sc.seed + s, **r})
+            if out is not None:
+                from uavarm._io import safe_stem
+                from uavarm.artifacts import run_meta, write_run_files
+
+                for (ctl, cond), sim in sims.items():
+                    name = safe_stem(f"{variant}_s{sc.seed + s}_{ctl}_{cond}")
+                    write_run_files(Path(out), name, sim, run_meta(
+                        sc, sim, variant=variant, seed=sc.seed + s, controller=ctl,
+                        condition=cond))
         return {"variant": variant, "scenario": scenario.name, "rows": rows, "error": None,
                 "base": source}
     except (UavarmError, SimulationError, ValueError) as exc:
@@ -527,15 +546,17 @@ def _compare_worker(payload: tuple) -> dict[str, Any]:
 
 def run_comparison(tasks: list[tuple[Scenario, Path]], *, seeds: int = 1, workers: int = 2,
                    episodes: int | None = None, duration: float | None = None,
-                   say=lambda line: None) -> list[dict[str, Any]]:
+                   say=lambda line: None, replan: bool = False,
+                   out: Path | None = None) -> list[dict[str, Any]]:
     """:func:`compare_controllers` on every (scenario, URDF) task, each URDF planned with its
-    own arm on its scenario, in ``workers`` spawned processes; one result per task with its
-    rows or its error."""
+    own arm on its scenario (or its cached plan, unless ``replan``), in ``workers`` spawned
+    processes; one result per task with its rows or its error. With ``out`` (a folder that
+    exists), every run is written there (:func:`uavarm.artifacts.write_run_files`)."""
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
     urdfs = [u for _, u in tasks]
-    jobs = [(sc, Path(u).resolve(), seeds, episodes, duration) for sc, u in tasks]
+    jobs = [(sc, Path(u).resolve(), seeds, episodes, duration, replan, out) for sc, u in tasks]
     out: list[dict[str, Any]] = []
     if workers <= 1:
         for k, job in enumerate(jobs, start=1):
