@@ -27,6 +27,9 @@ theme:
         icon: material/brightness-4
         name: Light mode
 
+extra_css:
+  - stylesheets/extra.css
+
 extra:
   generator: false       # no theme credit in the footer
 

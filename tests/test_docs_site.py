@@ -102,6 +102,42 @@ def test_site_builds_strict_with_a_report(built):
     assert "AerialManipulator" in api and "ee_position" in api  # rendered from the docstrings
 
 
+def test_report_keeps_timings_out_of_the_tracked_files(built):
+    """What git tracks of a report changes only with a result: the timings go to
+    timings.json; metrics.json holds numbers or null, never "inf" or "nan" strings."""
+    from uavarm.report import TIMING_KEYS
+
+    docs, _ = built
+    folder = docs / "reports" / "default"
+    metrics = json.loads((folder / "metrics.json").read_text(encoding="utf-8"))
+
+    def walk(v, path=""):
+        if isinstance(v, dict):
+            for k, x in v.items():
+                assert k not in TIMING_KEYS, f"{path}.{k}"
+                walk(x, f"{path}.{k}")
+        elif isinstance(v, list):
+            for i, x in enumerate(v):
+                walk(x, f"{path}[{i}]")
+        else:
+            assert v not in ("inf", "-inf", "nan", "Infinity", "NaN"), path
+
+    walk(metrics)
+    timings = json.loads((folder / "timings.json").read_text(encoding="utf-8"))
+    assert timings["seconds"] > 0 and set(timings["stage_seconds"]) >= {"plan", "videos"}
+    header = (folder / "table1.csv").read_text(encoding="utf-8").splitlines()[0].split(",")
+    assert not TIMING_KEYS & set(header)
+    assert "on this machine (" not in (folder / "index.md").read_text(encoding="utf-8")
+    ignored = subprocess.run(["git", "check-ignore", "-q", "docs/reports/default/timings.json"],
+                             cwd=ROOT)
+    assert ignored.returncode == 0, "timings.json must be ignored by git"
+    # the plan's TTC: one number in the JSON, the CSV and the figure's data
+    plan_csv = (folder / "plan.csv").read_text(encoding="utf-8").splitlines()
+    col = plan_csv[0].split(",").index("ttc_s")
+    ttc = [float(r.split(",")[col]) for r in plan_csv[1:]]
+    assert min(ttc) == pytest.approx(metrics["plan"]["min_ttc_s"], rel=1e-8)
+
+
 def test_site_builds_strict_without_a_report(tmp_path):
     project = _site_copy(tmp_path / "project", keep_reports=False)
     site = tmp_path / "site"
@@ -268,8 +304,32 @@ _CHECK_PAGE = """
     img.addEventListener("load", done, {once: true});
     img.addEventListener("error", done, {once: true});
   })));
+  const videos = Array.from(root.querySelectorAll("video"));
+  await Promise.all(videos.map(v => v.readyState >= 1 ? null : new Promise(done => {
+    v.addEventListener("loadedmetadata", done, {once: true});
+    v.addEventListener("error", done, {once: true});
+    setTimeout(done, 15000);
+  })));
+  const posters = await Promise.all(videos.map(v => new Promise(done => {
+    if (!v.poster) { done(null); return; }
+    const im = new Image();
+    im.onload = () => done(im.naturalWidth);
+    im.onerror = () => done(0);
+    im.src = v.poster;
+  })));
   const h1 = root.querySelector("h1");
   return {
+    videos: videos.map((v, i) => ({src: v.currentSrc, duration: v.duration,
+                                   ready: v.readyState, width: v.videoWidth,
+                                   error: v.error ? v.error.code : null,
+                                   poster_width: posters[i]})),
+    wide_tables: Array.from(root.querySelectorAll("table")).filter(t => {
+      const box = t.parentElement;
+      const scrolls = ["auto", "scroll"].includes(getComputedStyle(box).overflowX);
+      return t.getBoundingClientRect().right > root.getBoundingClientRect().right + 1
+             && !(scrolls && box.getBoundingClientRect().right
+                  <= root.getBoundingClientRect().right + 1);
+    }).length,
     title: document.title,
     h1: h1 ? h1.textContent.trim() : "",
     images: imgs.map(img => ({src: img.currentSrc || img.src,
@@ -304,7 +364,7 @@ def test_default_report_in_chromium(built, served, tmp_path):
         for domain in ("Page", "Network", "Runtime"):
             browser.send(f"{domain}.enable", session=session)
         browser.send("Emulation.setDeviceMetricsOverride",
-                     {"width": 1280, "height": 900, "deviceScaleFactor": 1, "mobile": False},
+                     {"width": 1400, "height": 900, "deviceScaleFactor": 1, "mobile": False},
                      session=session)
         nav = browser.send("Page.navigate", {"url": url}, session=session)
         assert not nav.get("errorText"), nav
@@ -332,6 +392,14 @@ def test_default_report_in_chromium(built, served, tmp_path):
     broken = [im for im in found["images"] if not (im["width"] > 0 and im["height"] > 0)]
     assert not broken, f"figures that did not load: {broken}"
     assert len(found["tables"]) == n_tables, found["tables"]
+    # every video loads its metadata and has a length, its poster frame loads too
+    n_videos = len(re.findall(r"<video\b", _FENCE.sub("", markdown)))
+    assert n_videos >= 3 and len(found["videos"]) == n_videos, found["videos"]
+    for v in found["videos"]:
+        assert v["error"] is None and v["ready"] >= 1 and v["duration"] > 0, v
+        assert v["width"] > 0 and v["poster_width"] > 0, v
+    # no table runs past the page's column without a scroll bar of its own
+    assert found["wide_tables"] == 0
     assert all(t["rows"] >= 2 and t["cols"] >= 1 for t in found["tables"]), found["tables"]
 
     # every request of the page to the local server succeeded (styles, scripts, figures)

@@ -50,7 +50,7 @@ def test_failed_stage_is_named_and_the_report_still_lands(tmp_path, capsys):
     captured = capsys.readouterr()
     metrics = json.loads(captured.out)
     assert set(metrics["failed"]) == {"plan", "train", "table1", "compare",
-                                      "compare_three_joint", "instability"}
+                                      "compare_three_joint", "instability", "videos"}
     assert "no exact solution" in metrics["failed"]["plan"]
     assert metrics["failed"]["train"] == "skipped: needs plan"
     assert "stage plan failed" in captured.err

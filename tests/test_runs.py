@@ -96,11 +96,11 @@ def test_run_files_round_trip(short_run, default_robot):
 
 def test_frames_are_the_recorded_states(short_run):
     """The frame at t draws the last recorded sample at or before t."""
-    from uavarm.animate import _scene
+    from uavarm.animate import scene_of
 
     sim, out = short_run
     run = load_run(out)
-    scene = _scene(run)
+    scene = scene_of(run)
     snap = snapshot_at(run, scene, 0.5 + 1e-4)
     k = int(np.searchsorted(run.t, 0.5 + 1e-4, side="right")) - 1
     assert snap.t == run.t[k] and np.array_equal(snap.q, run.q[k])

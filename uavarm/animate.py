@@ -150,16 +150,24 @@ def load_run(path: str | os.PathLike[str]) -> RecordedRun:
 
 
 @dataclass(frozen=True, eq=False)
-class _Scene:
-    """What a run's frames need besides its states: robot, obstacles, the region."""
+class Scene:
+    """What a run's frames need besides its states: the robot (its geometry), the obstacles
+    and the feasible region (None: not drawn)."""
 
     robot: Any
     obstacles: tuple
     region: Any  # FeasibleRegion or None
 
 
-def _scene(run: RecordedRun) -> _Scene:
-    """Robot, obstacles and region of the run's scenario (as the run recorded it)."""
+def scene_of(run: RecordedRun) -> Scene:
+    """Robot, obstacles and region of the run's scenario (as the run recorded it).
+
+    Raises
+    ------
+    AnimationError
+        When the scenario or the robot cannot be loaded, or the robot has another number of
+        arm joints than the run.
+    """
     from uavarm.scenario import build_region, load_scenario
 
     m = run.meta
@@ -183,7 +191,7 @@ def _scene(run: RecordedRun) -> _Scene:
         region = build_region(sc, robot, sc.build_target())
     except UavarmError:
         region = None  # an empty region: drawn without it
-    return _Scene(robot, tuple(sc.build_obstacles()), region)
+    return Scene(robot, tuple(sc.build_obstacles()), region)
 
 
 @dataclass(frozen=True)
@@ -271,7 +279,7 @@ def _index(run: RecordedRun, t: float) -> int:
     return max(0, int(np.searchsorted(run.t, t + 1e-9, side="right")) - 1)
 
 
-def snapshot_at(run: RecordedRun, scene: _Scene, t: float, trail_s: float = TRAIL_S):
+def snapshot_at(run: RecordedRun, scene: Scene, t: float, trail_s: float = TRAIL_S):
     """The :class:`~uavarm.drawing.Snapshot` of ``run`` at time ``t`` [s] (recorded states)."""
     from uavarm.drawing import Snapshot
 
@@ -290,13 +298,15 @@ def snapshot_at(run: RecordedRun, scene: _Scene, t: float, trail_s: float = TRAI
 def animate(paths: Sequence[str | os.PathLike[str]] | Sequence[RecordedRun],
             out: str | os.PathLike[str], *, fps: float = 10.0, width: int = 480,
             height: int = 360, speed: float = 1.0, poster: bool = True,
-            titles: Sequence[str] | None = None,
+            titles: Sequence[str] | None = None, scene: Scene | None = None,
             progress: Callable[[int, int], Any] | None = None) -> VideoInfo:
     """Render runs side by side (one panel each, ``width`` x ``height`` px per panel) into
     the video ``out`` (``.mp4``: H.264, ``.webm``: VP9) at ``fps`` frames per second.
 
     ``poster`` also writes ``out`` with ``.png``: the frame at the middle of the video (the
-    ``<video>`` element's poster). ``progress(k, n)`` is called after each frame.
+    ``<video>`` element's poster). ``titles`` label the panels (default: each run's
+    controller and condition). ``scene`` is drawn behind every run (default: rebuilt from
+    each run's JSON, once per scenario). ``progress(k, n)`` is called after each frame.
 
     Raises
     ------
@@ -324,7 +334,18 @@ def animate(paths: Sequence[str | os.PathLike[str]] | Sequence[RecordedRun],
     out = check_video_path(out)
     exe = ffmpeg_exe()
     runs = [p if isinstance(p, RecordedRun) else load_run(p) for p in paths]
-    scenes = [_scene(r) for r in runs]
+    if scene is not None:
+        scenes = [scene] * len(runs)
+    else:
+        built: dict[str, Scene] = {}
+        for r in runs:
+            key = json.dumps([r.meta.get(k) for k in ("scenario_source", "scenario", "robot",
+                                                      "base_dir", "lock")])
+            if key not in built:
+                built[key] = scene_of(r)
+        scenes = [built[json.dumps([r.meta.get(k) for k in ("scenario_source", "scenario",
+                                                             "robot", "base_dir", "lock")])]
+                  for r in runs]
     names = {s.robot.nq for s in scenes}
     if len(names) > 1:
         raise AnimationError("the runs side by side must be of robots with the same joints")

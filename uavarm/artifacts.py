@@ -157,7 +157,8 @@ def staged_dir(out: str | os.PathLike[str], owns: tuple[str, ...] = ()) -> Itera
 
 
 def _plain(value: Any) -> Any:
-    """JSON-ready: numpy scalars and arrays to Python, inf/nan to strings."""
+    """JSON-ready: numpy scalars and arrays to Python; inf and nan to null (JSON has no such
+    numbers; every key that may hold one says in its docs what null means there)."""
     if isinstance(value, dict):
         return {k: _plain(v) for k, v in value.items()}
     if isinstance(value, list | tuple):
@@ -167,12 +168,12 @@ def _plain(value: Any) -> Any:
     if isinstance(value, np.generic):
         value = value.item()
     if isinstance(value, float) and not math.isfinite(value):
-        return str(value)
+        return None
     return value
 
 
 def dumps(data: dict[str, Any]) -> str:
-    """JSON text of ``data`` (numpy values converted; inf as "inf")."""
+    """JSON text of ``data`` (numpy values converted; inf and nan as null)."""
     return json.dumps(_plain(data), indent=2)
 
 
@@ -180,6 +181,8 @@ def plan_figures(sp, planning_seconds: float) -> dict[str, Any]:
     """The figures of merit of a :class:`~uavarm.planning.ScenarioPlan` (what ``--json`` prints).
     """
     res, traj = sp.result, sp.trajectory
+    ttc = sp.ttc()
+    k = int(np.argmin(ttc))
     return {
         "scenario": sp.scenario.name,
         "success": True,
@@ -192,7 +195,9 @@ def plan_figures(sp, planning_seconds: float) -> dict[str, Any]:
         "waypoints": int(res.t.size),
         "cost_m": res.cost,
         "length_m": res.length,
-        "min_ttc_s": res.min_ttc,
+        # along the flyable trajectory (ScenarioPlan.ttc); null: no obstacle ever closes in
+        "min_ttc_s": float(ttc[k]),
+        "min_ttc_at_s": float(traj.t[k]) if math.isfinite(ttc[k]) else None,
         "min_clearance_m": res.trajectory_min_clearance,
         "min_region_margin_m": res.trajectory_min_margin,
         "waypoint_path_min_clearance_m": res.min_clearance,

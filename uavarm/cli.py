@@ -268,7 +268,9 @@ def cmd_plan(args: argparse.Namespace) -> int:
         print(f"{f['algorithm']} plan of {f['scenario']} (seed {f['seed']}): "
               f"{f['waypoints']} waypoints, {f['length_m']:.2f} m in {f['duration_s']:.1f} s, "
               f"planned in {f['planning_seconds']:.2f} s")
-        print(f"  min TTC {f['min_ttc_s']:.2f} s, min clearance {f['min_clearance_m']:.3f} m, "
+        ttc = (f"{f['min_ttc_s']:.2f} s at t = {f['min_ttc_at_s']:.2f} s"
+               if math.isfinite(f["min_ttc_s"]) else "none (no obstacle closes in)")
+        print(f"  min TTC {ttc}, min clearance {f['min_clearance_m']:.3f} m, "
               f"min region margin {f['min_region_margin_m']:.3f} m, max pitch "
               f"{f['max_pitch_rad']:.3f} rad, max thrust {f['max_thrust_N']:.1f} N")
         print(f"  wrote {out}/ (trajectory.csv, base_plan.csv, mission.plan, "

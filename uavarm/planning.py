@@ -128,6 +128,20 @@ class ScenarioPlan:
         """The smooth base trajectory (times, x, z, pitch and rates)."""
         return self.result.trajectory
 
+    def ttc(self) -> NDArray[np.float64]:
+        """[s] time to collision at each sample of the flyable trajectory: the smallest over
+        the obstacles of :func:`planners.ttc.min_ttc` (the UAV disc of ``uav_radius`` at its
+        position and velocity, each obstacle at its position and velocity at that time);
+        ``inf`` where no obstacle is closing in. The one TTC the plan's figures, table, JSON
+        and CSV report."""
+        from planners.ttc import min_ttc
+
+        traj = self.trajectory
+        if not self.obstacles:
+            return np.full(traj.t.shape, np.inf)
+        vel = np.column_stack([traj.xd, traj.zd])
+        return min_ttc(traj.xz, vel, self.scenario.planner.uav_radius, self.obstacles, traj.t)
+
 
 def vehicle_limits(robot: AerialManipulator, max_speed: float) -> VehicleLimits:
     """The planar quadrotor's limits from the robot: total mass, total thrust, pitch limit."""

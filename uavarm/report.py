@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import csv
 import io
+import json
 import os
 import time
 import traceback
@@ -49,6 +50,7 @@ class ReportOptions:
     # loaded already (on the shared 2-core machine, 14-35 s for the default Table I against
     # 50-58 s with 2 spawned processes, each loading them and building its own MDPs)
     workers: int = 1
+    videos: bool = True  # the three videos (about a quarter of the report's time)
 
     @property
     def sweep_seeds(self) -> int:
@@ -61,6 +63,38 @@ class ReportOptions:
     @property
     def duration(self) -> float | None:
         return 3.0 if self.quick else None
+
+
+#: The keys of the figures of merit that are timings of this run on this machine: they go to
+#: ``timings.json`` (not tracked by git), never into ``index.md``, ``metrics.json`` or a CSV,
+#: so that writing the report again changes the tracked files only when a result changes.
+TIMING_KEYS = frozenset({
+    "seconds", "stage_seconds", "planning_seconds", "solve_seconds", "train_seconds",
+    "train_seconds_mean", "updates_per_second", "episodes_per_second", "build_seconds",
+    "compile_seconds", "dp_seconds", "eval_seconds", "setup_s", "step_ms", "wall_s",
+    "real_time_factor", "qp_solve_mean_s", "qp_solve_max_s", "qp_solve_p95_s",
+    "step_median_ms", "step_p95_ms", "render_seconds", "encode_seconds"})
+
+
+def split_timings(value: Any) -> tuple[Any, Any]:
+    """``(value without its timings, the timings alone)``: every key of :data:`TIMING_KEYS`,
+    at any depth of dicts and lists, moves to the second, which keeps the same nesting (None
+    where there is none)."""
+    if isinstance(value, dict):
+        kept, timed = {}, {}
+        for k, v in value.items():
+            if k in TIMING_KEYS:
+                timed[k] = v
+                continue
+            kept[k], t = split_timings(v)
+            if t is not None:
+                timed[k] = t
+        return kept, (timed or None)
+    if isinstance(value, list | tuple):
+        pairs = [split_timings(v) for v in value]
+        timed = [t for _, t in pairs]
+        return [k for k, _ in pairs], (timed if any(t is not None for t in timed) else None)
+    return value, None
 
 
 @dataclass
@@ -93,6 +127,20 @@ class _Writer:
         self.sections.append(f"![{name}]({name}.png)\n\n"
                              f"*Figure: {caption} Data: [{name}.csv]({name}.csv). Made again "
                              f"by `{command}`.*\n")
+
+    def video(self, info, caption: str, sources: list[str], command: str) -> None:
+        """An HTML5 ``<video>`` with its poster frame, the CSVs it was drawn from named."""
+        name, poster = info.path.name, info.poster.name if info.poster else None
+        links = ", ".join(f"[{s}]({s})" for s in sources)
+        self.sections.append(
+            f'<video controls preload="metadata" muted playsinline width="{info.width}" '
+            f'style="max-width: 100%; height: auto"'
+            + (f' poster="{poster}"' if poster else "")
+            + f'>\n  <source src="{name}" type="video/mp4">\n  Your browser does not play '
+            f'MP4 (H.264) video: download <a href="{name}">{name}</a>.\n</video>\n\n'
+            f"*Video ({info.width}×{info.height} px, {info.fps:g} frames per second, "
+            f"{info.duration_s:.1f} s): {caption} Drawn from the recorded states in {links} "
+            f"(nothing simulated again). Made again by `{command}`.*\n")
 
     def csv(self, name: str, header: list[str], rows) -> None:
         buf = io.StringIO()
@@ -152,15 +200,23 @@ def _stage_plan(w: _Writer, ctx: dict, opts: ReportOptions) -> None:
              f"weight taking at most {100 * sc.region.moment_fraction:g} % of the rotors' pitch "
              f"moment), obstacles "
              f"(moving ones at five times), the {fig['algorithm']} space-time plan and its "
-             f"flyable trajectory; below, the time to collision and the region margin along "
-             f"it.", f"uavarm plan {w.spec}")
+             f"flyable trajectory. Middle: the time to collision (TTC) along the flyable "
+             f"trajectory, the one TTC the table, metrics.json and plan.csv give: at each "
+             f"sample, the time until the UAV disc (radius {sc.planner.uav_radius:g} m) at its "
+             f"position and velocity meets an obstacle moving at its own velocity, the "
+             f"smallest over the obstacles; its minimum is marked, and it must stay above "
+             f"ttc_min. Bottom: how far inside the feasible region the base stays.",
+             f"uavarm plan {w.spec}")
     tr = sp.trajectory
-    w.csv("plan", ["t_s", "x_m", "z_m", "pitch_rad", "xd_mps", "zd_mps", "region_margin_m"],
-          np.column_stack([tr.t, tr.x, tr.z, tr.pitch, tr.xd, tr.zd,
+    w.csv("plan", ["t_s", "x_m", "z_m", "pitch_rad", "xd_mps", "zd_mps", "ttc_s",
+                   "region_margin_m"],
+          np.column_stack([tr.t, tr.x, tr.z, tr.pitch, tr.xd, tr.zd, sp.ttc(),
                            sp.region.margins(tr.t, tr.xz)]))
+    ttc = (f"{fig['min_ttc_s']:.4g} at t = {fig['min_ttc_at_s']:.2f} s"
+           if np.isfinite(fig["min_ttc_s"]) else "none: no obstacle closes in")
     w.text(_table(["figure", "value"], [
-        ["planning time [s]", fig["planning_seconds"]], ["OMPL solve [s]", fig["solve_seconds"]],
-        ["min TTC [s]", fig["min_ttc_s"]], ["min clearance [m]", fig["min_clearance_m"]],
+        ["min TTC along the flyable trajectory [s]", ttc],
+        ["min clearance [m]", fig["min_clearance_m"]],
         ["min region margin [m]", fig["min_region_margin_m"]],
         ["max pitch [rad]", fig["max_pitch_rad"]], ["max thrust [N]", fig["max_thrust_N"]]]))
 
@@ -183,8 +239,11 @@ def _stage_train(w: _Writer, ctx: dict, opts: ReportOptions) -> None:
     w.text("## 2. Q-learning tracking and its exact optimum\n")
     w.figure(plots.tracking_figure(rep, robot), "tracking",
              f"Q-learning tracking on the planned base ({f['episodes']} episodes, our "
-             f"settings): target and EE paths (learner and DP optimum of the same MDP), the "
-             f"joint angles and the joint torques the learner chose.",
+             f"settings). Top: target and EE paths of the learner (circles) and of the DP "
+             f"optimum of the same MDP (crosses, dashed), which lie on top of each other, and "
+             f"beside them the EE's distance to the target over time, where they can be told "
+             f"apart. Bottom: the joint angles and the joint torques the learner chose, with "
+             f"their limits dotted.",
              f"uavarm train {w.spec}")
     g = rep.greedy
     n = robot.n_arm
@@ -197,17 +256,16 @@ def _stage_train(w: _Writer, ctx: dict, opts: ReportOptions) -> None:
     for name, x in (("ours", f), ("paper's settings", fp)):
         rows.append([name, INITIAL_Q_NAMES[x["initial_q"]], x["episodes"], x["rmse_m"],
                      x["accuracy_pct"], x["avg_reward"], x["gap_to_dp_pct"],
-                     _episodes_cell(x["episodes_to_1pct"], x["episodes"]), x["train_seconds"],
-                     x["updates_per_second"] / 1e6])
+                     _episodes_cell(x["episodes_to_1pct"], x["episodes"])])
     rows.append(["DP optimum", "—", "—", f["dp_rmse_m"], f["dp_accuracy_pct"],
-                 f["dp_avg_reward"], 0.0, "—", f["mdp"]["dp_seconds"], None])
+                 f["dp_avg_reward"], 0.0, "—"])
     rows.append(["paper", "not stated", PAPER["episodes"], PAPER["rmse_m"],
-                 PAPER["accuracy_pct"], PAPER["avg_reward"], None, None, None, None])
+                 PAPER["accuracy_pct"], PAPER["avg_reward"], None, None])
     w.text(f"Seed {sc.seed}; the greedy policy after the run (learning curves over several "
-           f"seeds in section 3).\n\n"
+           f"seeds in section 3). Training times are in `timings.json` (see the note at the "
+           f"top).\n\n"
            + _table(["run", "initial Q", "episodes", "RMSE [m]", "accuracy [%]", "avg reward",
-                     "gap to DP [%]", "within 1 % from episode", "train [s]", "M updates/s"],
-                    rows))
+                     "gap to DP [%]", "within 1 % from episode"], rows))
 
 
 def _curve_csv(w: _Writer, name: str, bands) -> None:
@@ -255,7 +313,10 @@ def _stage_table1(w: _Writer, ctx: dict, opts: ReportOptions) -> None:
              f"settings (Table I's baseline rows): its return's gap to the DP optimum, its mean "
              f"step reward beside that of the exploring training episodes (dashed), and its "
              f"RMSE. Lines: median over {seeds} seeds; bands: their range; the DP optimum and "
-             f"the paper's 7.93 and 0.08 m as lines.", f"uavarm sweep {w.spec} --json")
+             f"the paper's 7.93 and 0.08 m as lines. Smoothing: none on the greedy curves "
+             f"(each point is one evaluation); each point of an exploring curve is the mean "
+             f"step reward of the {b0.eval_every} training episodes since the previous point.",
+             f"uavarm sweep {w.spec} --json")
     _curve_csv(w, "learning", bands)
     w.text(f"Table I: the greedy policy after {b0.episodes:,} episodes, mean ± sd over the "
            f"seeds, beside the paper's value of the same cell; the episodes from which the "
@@ -282,7 +343,14 @@ def _stage_table1(w: _Writer, ctx: dict, opts: ReportOptions) -> None:
         w.text("What each cell changes:\n\n" + "\n".join(
             f"- *{r.cell}*: {r.changes}." + (f" {r.note[0].upper()}{r.note[1:]}."
                                              if r.note else "") for r in mine) + "\n")
-    w.csv("table1", list(rows[0].as_dict()), [list(r.as_dict().values()) for r in rows])
+    w.figure(plots.table1_figure(rows), "table1",
+             f"Table I at a glance: each cell's greedy RMSE (log scale) and mean step reward "
+             f"after {b0.episodes:,} episodes, mean ± sd over {seeds} seeds, for the paper's "
+             f"algorithm (squares) and ours (circles), beside the DP optimum of the cell's MDP "
+             f"(bars) and the paper's value (stars). Where a marker sits on its bar the learner "
+             f"found the optimum.", f"uavarm sweep {w.spec} --json")
+    cols = [k for k in rows[0].as_dict() if k not in TIMING_KEYS]
+    w.csv("table1", cols, [[r.as_dict()[k] for k in cols] for r in rows])
 
 
 def _stage_compare(w: _Writer, ctx: dict, opts: ReportOptions) -> None:
@@ -291,9 +359,11 @@ def _stage_compare(w: _Writer, ctx: dict, opts: ReportOptions) -> None:
     sc, sp = w.scenario, ctx["plan"]
     conditions = tuple(c for c in COMPARE_CONDITIONS if c[0] in ("prescribed", "free",
                                                                    "free, gusts"))
+    sims: dict = {}
     rows = compare_controllers(sc, sp.trajectory, conditions=conditions,
-                               episodes=opts.episodes, duration=opts.duration)
+                               episodes=opts.episodes, duration=opts.duration, keep=sims)
     ctx["metrics"]["compare"] = rows
+    ctx["compare_sims"] = sims
     w.text(f"## 4. RL vs MPC on the same arm and base motion\n\nClosed loop on the full-body "
            f"Pinocchio model at 1 kHz, arm control at the target's period; *prescribed*: the "
            f"base follows the plan exactly (the paper's assumption), *free*: the thrusts move "
@@ -303,20 +373,44 @@ def _stage_compare(w: _Writer, ctx: dict, opts: ReportOptions) -> None:
     header, table = _compare_rows_table(rows)
     w.text(_table(header, table))
     w.csv("compare", header, table)
+    from uavarm import plots
+
+    free = {name: sims[(name, "free")] for name in ("rl", "mpc", "baseline")
+            if (name, "free") in sims}
+    if free:
+        robot = sc.load_robot()
+        w.figure(plots.effort_figure(free, robot), "effort",
+                 "The inputs of the closed loop on the free base (the default run): each arm "
+                 "joint's torque for the three arm controllers, and the front and rear rotor "
+                 "pairs' thrusts that the OSQP allocation gave under each, against their "
+                 "limits (dotted: the URDF's effort limits, and 0 to "
+                 f"{robot.thrust.max_thrust_per_side:g} N per rotor pair). A curve flat on a "
+                 "dotted line is a saturated input.",
+                 f"uavarm track {w.spec} --controller CONTROLLER --out DIR")
+        n = robot.n_arm
+        t = max((s.t for s in free.values()), key=len)
+        cols, names = [t], ["t_s"]
+        for name, sim in free.items():
+            for j in range(n):
+                cols.append(sim.tau_arm[:, j])
+                names.append(f"{name}_tau{j + 1}_Nm")
+            cols += [sim.thrusts[:, 0], sim.thrusts[:, 1]]
+            names += [f"{name}_thrust_front_N", f"{name}_thrust_rear_N"]
+        m = len(t)
+        w.csv("effort", names, np.column_stack(
+            [np.concatenate([c, np.full(m - len(c), np.nan)]) for c in cols]))
 
 
 def _compare_rows_table(rows: list[dict]) -> tuple[list[str], list[list[Any]]]:
     """The comparison's table: header and one row per (controller, condition)."""
     header = ["controller", "condition", "completed", "RMSE [m]", "ADE [m]", "accuracy [%]",
-              "max abs(τ) [N m]", "effort mean Στ² [N² m²]", "step [ms]",
-              "set-up/training [s]"]
+              "max abs(τ) [N m]", "effort mean Στ² [N² m²]"]
     table = []
     for r in rows:
         done = "yes" if r["completed"] else (f"no: {r['events'][0]['kind']} at "
                                              f"{r['events'][0]['t']:.2f} s")
         table.append([r["controller"], r["condition"], done, r["rmse_m"], r["ade_m"],
-                      r["accuracy_pct"], r["max_abs_tau_Nm"], r["effort_Nm2"], r["step_ms"],
-                      r["setup_s"]])
+                      r["accuracy_pct"], r["max_abs_tau_Nm"], r["effort_Nm2"]])
     return header, table
 
 
@@ -348,6 +442,21 @@ def _stage_three_joint(w: _Writer, ctx: dict, opts: ReportOptions) -> None:
     header, table = _compare_rows_table(rows)
     w.text(_table(header, table))
     w.csv("compare_three_joint", header, table)
+    from uavarm import plots
+
+    groups = {w.scenario.load_robot().name: ctx["metrics"]["compare"],
+              f"{THREE_JOINT}": rows}
+    w.figure(plots.comparison_figure(groups), "comparison",
+             "RL vs MPC vs baseline at one glance, over the arm variants and conditions this "
+             "report runs (the default arm under the prescribed base, the free base and "
+             "gusts; the 3-joint arm on the free base): the EE RMSE of each run (log scale; "
+             "hatched: the run stopped early and its missed samples count) and the share of "
+             "the target it flew. Every shipped variant under every condition: "
+             "`uavarm compare`.", f"uavarm compare {w.spec}")
+    flat = [[g, r["controller"], r["condition"], r["completed"], r["rmse_m"],
+             r.get("flown_fraction")] for g, rs in groups.items() for r in rs]
+    w.csv("comparison", ["variant", "controller", "condition", "completed", "rmse_m",
+                         "flown_fraction"], flat)
 
 
 def _stage_instability(w: _Writer, ctx: dict, opts: ReportOptions) -> None:
@@ -358,6 +467,7 @@ def _stage_instability(w: _Writer, ctx: dict, opts: ReportOptions) -> None:
     sc, sp = w.scenario, ctx["plan"]
     res = instability_experiment(sc, sp.trajectory, controllers=ARM_CONTROLLERS,
                                  episodes=opts.episodes, duration=opts.duration)
+    ctx["instability"] = res
     ctx["metrics"]["instability"] = {"rows": res.rows(), "goals": res.goals(),
                                      "hover_moment": res.moments,
                                      "heavy_scale": res.heavy_scale}
@@ -406,11 +516,74 @@ def _stage_instability(w: _Writer, ctx: dict, opts: ReportOptions) -> None:
     est = res.case("mpc", "nominal", "compensated", "estimated").sim
     w.figure(plots.estimation_figure(est), "estimation",
              "The filterpy estimate of the base pose against the truth (nominal arm, MPC, "
-             "compensated base control, controllers reading the estimate).",
+             "compensated base control, controllers reading the estimate): left, both (they "
+             "overlap); right, the estimate's error with its RMS.",
              f"uavarm track {w.spec} --controller mpc --estimate")
     w.csv("estimation", ["t_s", "x_m", "z_m", "pitch_rad", "x_est_m", "z_est_m",
                          "pitch_est_rad"],
           np.column_stack([est.t, est.base[:, :3], est.base_estimate[:, :3]]))
+
+
+#: The report's videos: width x height of each panel [px], frames per second. Chosen so that
+#: the three cost about a fifth of the report's time on the shared 2-core machine.
+VIDEO_PANEL = {1: (480, 360), 2: (400, 300), 3: (320, 240)}
+VIDEO_FPS = 10.0
+
+
+def _stage_videos(w: _Writer, ctx: dict, opts: ReportOptions) -> None:
+    from uavarm.animate import RecordedRun, Scene, animate
+    from uavarm.artifacts import run_meta, write_run_files
+
+    if not opts.videos:
+        w.text("## 6. Videos\n\nNot made (`--no-videos`).\n")
+        return
+    sc = w.scenario
+    sims = ctx["compare_sims"]
+    res = ctx["instability"]
+    runs = {f"run_{n}_free": (sims[(n, "free")], {"controller": n, "condition": "free"})
+            for n in ("rl", "mpc", "baseline")}
+    for base in ("reactive", "compensated"):
+        runs[f"run_rl_heavy_{base}"] = (res.case("rl", "heavy", base, "true").sim,
+                                        {"case": f"rl_heavy_{base}"})
+    recorded = {}
+    for name, (sim, extra) in runs.items():
+        meta = run_meta(sc, sim, **extra)
+        meta = split_timings(meta)[0]
+        write_run_files(w.folder, name, sim, meta)
+        recorded[name] = RecordedRun(w.folder / f"{name}.csv", sim.t, sim.q, sim.thrusts, sim.ee,
+                                     sim.target, json.loads(dumps(meta)))
+    w.text("## 6. Videos\n\nEach frame is drawn to scale in the world frame from the run's "
+           "recorded states: the body and rotor arms, the rotor thrusts as arrows "
+           "(0.02 m per N), the arm's links and joints, the EE (violet) with its target (green "
+           "cross) and the last 2 s of both as trails, the obstacles where they are at that "
+           "time, the feasible region's slice at that time (green) and a clock.\n")
+    specs = [
+        ("video_rl", ["run_rl_free"], None,
+         "the planned flight with the Q-learner's arm on the free base.",
+         "uavarm animate run_rl_free.csv"),
+        ("video_compare", ["run_rl_free", "run_mpc_free", "run_baseline_free"], None,
+         "RL, MPC and the computed-torque baseline side by side on one time base (free base).",
+         "uavarm animate run_rl_free.csv --compare run_mpc_free.csv run_baseline_free.csv"),
+        ("video_heavy", ["run_rl_heavy_reactive", "run_rl_heavy_compensated"],
+         ["heavy arm, reactive", "heavy arm, compensated"],
+         f"the heavy arm (link masses x{res.heavy_scale:g}) with the Q-learner: reactive base "
+         f"control against the OSQP compensation, on one time base; a run stopped by an event "
+         f"holds its last state, marked STOPPED.",
+         "uavarm animate run_rl_heavy_reactive.csv --compare run_rl_heavy_compensated.csv"),
+    ]
+    sp = ctx["plan"]
+    scene = Scene(sc.load_robot(), tuple(sp.obstacles), sp.region)  # as the runs flew them
+    videos = {}
+    for name, names, titles, caption, command in specs:
+        width, height = VIDEO_PANEL[len(names)]
+        t0 = time.perf_counter()
+        info = animate([recorded[n] for n in names], w.folder / f"{name}.mp4", fps=VIDEO_FPS,
+                       width=width, height=height, titles=titles, scene=scene)
+        w.video(info, caption, [f"{n}.csv" for n in names], command)
+        videos[name] = {**info.as_dict(), "path": info.path.name,
+                        "poster": info.poster.name if info.poster else None,
+                        "render_seconds": time.perf_counter() - t0}
+    ctx["metrics"]["videos"] = videos
 
 
 STAGES: dict[str, tuple[Callable, tuple[str, ...]]] = {
@@ -420,6 +593,7 @@ STAGES: dict[str, tuple[Callable, tuple[str, ...]]] = {
     "compare": (_stage_compare, ("plan",)),
     "compare_three_joint": (_stage_three_joint, ("compare",)),
     "instability": (_stage_instability, ("plan",)),
+    "videos": (_stage_videos, ("compare", "instability")),
 }
 
 
@@ -467,7 +641,9 @@ def write_report(scenario: Scenario, out: str | os.PathLike[str],
                           "seed": scenario.seed, "options": opts.__dict__,
                           "seconds": result.seconds, "stage_seconds": result.stage_seconds,
                           "failed": result.failed, **ctx["metrics"]}
-        (tmp / "metrics.json").write_text(dumps(result.metrics) + "\n", encoding="utf-8")
+        kept, timings = split_timings(result.metrics)
+        (tmp / "metrics.json").write_text(dumps(kept) + "\n", encoding="utf-8")
+        (tmp / "timings.json").write_text(dumps(timings or {}) + "\n", encoding="utf-8")
         (tmp / "index.md").write_text(_index(scenario, result, w.sections, opts),
                                       encoding="utf-8")
     return result
@@ -478,11 +654,11 @@ def _index(scenario: Scenario, result: ReportResult, sections: list[str],
     head = [f"# Report: {scenario.name}\n",
             f"{scenario.description}\n" if scenario.description else "",
             f"Robot `{scenario.robot}`, seed {scenario.seed}. Written by `uavarm report "
-            f"{_spec(scenario)}{' --full' if opts.full else ''}` in {result.seconds:.1f} s on "
-            f"this machine ("
-            + ", ".join(f"{k} {v:.1f} s" for k, v in result.stage_seconds.items())
-            + "). Every figure's data is a CSV beside it; all figures of merit are in "
-            "[metrics.json](metrics.json).\n"]
+            f"{_spec(scenario)}{' --full' if opts.full else ''}`. Every figure's data is a CSV "
+            "beside it; all figures of merit are in [metrics.json](metrics.json). The "
+            "timings of the run that wrote this folder (each stage, planning, training, the "
+            "controllers' compute per step) are in `timings.json` beside it, which git does "
+            "not track: they change with the machine and its load, the results do not.\n"]
     if opts.quick:
         head.append("**Quick mode**: shortened runs that show the report's form, not its "
                     "figures.\n")
