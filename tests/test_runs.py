@@ -103,9 +103,12 @@ def test_frames_are_the_recorded_states(short_run):
     scene = scene_of(run)
     snap = snapshot_at(run, scene, 0.5 + 1e-4)
     k = int(np.searchsorted(run.t, 0.5 + 1e-4, side="right")) - 1
-    assert snap.t == run.t[k] and np.array_equal(snap.q, run.q[k])
+    assert snap.t == 0.5 + 1e-4 and np.array_equal(snap.q, run.q[k])
     assert np.array_equal(snap.thrusts, run.thrusts[k])
     assert snap.ee_trail[-1].tolist() == run.ee[k].tolist()
+    # after the run's end the vehicle holds its last state while the clock goes on
+    late = snapshot_at(run, scene, 9.0)
+    assert late.t == 9.0 and np.array_equal(late.q, run.q[-1])
 
 
 def test_video_is_h264_of_the_runs_length(short_run, tmp_path):

@@ -280,12 +280,14 @@ def _index(run: RecordedRun, t: float) -> int:
 
 
 def snapshot_at(run: RecordedRun, scene: Scene, t: float, trail_s: float = TRAIL_S):
-    """The :class:`~uavarm.drawing.Snapshot` of ``run`` at time ``t`` [s] (recorded states)."""
+    """The :class:`~uavarm.drawing.Snapshot` of ``run`` at time ``t`` [s]: the last recorded
+    state at or before ``t`` (after a stop, the last one: the vehicle holds it), with the
+    obstacles, the region's slice and the clock at ``t`` itself (the world goes on)."""
     from uavarm.drawing import Snapshot
 
     k = _index(run, t)
     k0 = _index(run, run.t[k] - trail_s)
-    tk = float(run.t[k])
+    tk = max(float(t), float(run.t[0]))
     region = None
     if scene.region is not None:
         t_lo, t_hi = scene.region.time_span
@@ -359,8 +361,11 @@ def animate(paths: Sequence[str | os.PathLike[str]] | Sequence[RecordedRun],
     fig = Figure(figsize=(n * width / dpi, height / dpi), dpi=dpi)
     FigureCanvasAgg(fig)
     axes = [fig.add_axes((k / n, 0.0, 1.0 / n, 1.0)) for k in range(n)]
-    for ax in axes:
-        ax.set_axis_off()
+    for ax in axes:  # no ticks; a light frame parts the panels
+        ax.set_xticks([])
+        ax.set_yticks([])
+        for sp in ax.spines.values():
+            sp.set_color("0.8")
     codec, fmt, extra = FORMATS[out.suffix.lower()]
     remove_stale_temporaries(out)
     fd, tmp_name = tempfile.mkstemp(prefix=temporary_prefix(out), suffix=out.suffix,

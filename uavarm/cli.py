@@ -193,7 +193,8 @@ def cmd_report(args: argparse.Namespace) -> int:
     from uavarm.artifacts import output_path
 
     out = Path(args.out) if args.out else output_path(Path("docs") / "reports", scenario.name)
-    result = write_report(scenario, out, ReportOptions(full=args.full, quick=args.quick),
+    result = write_report(scenario, out, ReportOptions(full=args.full, quick=args.quick,
+                                                       videos=not args.no_videos),
                           say=lambda line: _say(args, line))
     if args.json:
         from uavarm.artifacts import dumps
@@ -728,10 +729,11 @@ def build_parser() -> argparse.ArgumentParser:
         "report", help="run the whole method on a scenario and write the docs report",
         description="Plan, train (our settings and the paper's, beside the DP optimum), Table I "
                     "over a few seeds, RL vs MPC vs baseline in the closed loop, and the "
-                    "instability study; writes index.md, PNG figures, the CSV data of every "
-                    "figure and metrics.json (default folder docs/reports/<scenario>/, replaced "
-                    "only when the report is done). Exits 1 when a stage failed (the report "
-                    "names it).")
+                    "instability study, and videos of the runs; writes index.md, PNG figures, "
+                    "MP4 videos, the CSV data of every figure and run, metrics.json (results "
+                    "only) and timings.json (this run's timings, not tracked by git) (default "
+                    "folder docs/reports/<scenario>/, replaced only when the report is done). "
+                    "Exits 1 when a stage failed (the report names it).")
     r.add_argument("scenario", nargs="?", default=None,
                    help="scenario file or embedded name (default: default)")
     r.add_argument("--out", help="output folder (default: docs/reports/<scenario>); an existing "
@@ -739,6 +741,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--full", action="store_true", help="the complete Table I (5 seeds per cell)")
     r.add_argument("--quick", action="store_true",
                    help="shortened runs that show the report's form (tests), not its figures")
+    r.add_argument("--no-videos", action="store_true",
+                   help="leave out the three videos (about a fifth of the report's time)")
     r.add_argument("--json", action="store_true", help="print metrics.json on stdout")
     r.add_argument("--quiet", action="store_true", help="no progress on stderr")
     _robot_arguments(r)

@@ -13,9 +13,9 @@ failure; the stages that do not need it still run.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
-import json
 import os
 import time
 import traceback
@@ -364,6 +364,7 @@ def _stage_compare(w: _Writer, ctx: dict, opts: ReportOptions) -> None:
                                episodes=opts.episodes, duration=opts.duration, keep=sims)
     ctx["metrics"]["compare"] = rows
     ctx["compare_sims"] = sims
+    _start_videos(w, ctx, opts)
     w.text(f"## 4. RL vs MPC on the same arm and base motion\n\nClosed loop on the full-body "
            f"Pinocchio model at 1 kHz, arm control at the target's period; *prescribed*: the "
            f"base follows the plan exactly (the paper's assumption), *free*: the thrusts move "
@@ -524,40 +525,17 @@ def _stage_instability(w: _Writer, ctx: dict, opts: ReportOptions) -> None:
           np.column_stack([est.t, est.base[:, :3], est.base_estimate[:, :3]]))
 
 
-#: The report's videos: width x height of each panel [px], frames per second. Chosen so that
-#: the three cost about a fifth of the report's time on the shared 2-core machine.
+#: The report's videos: width x height of each panel [px], frames per second.
 VIDEO_PANEL = {1: (480, 360), 2: (400, 300), 3: (320, 240)}
 VIDEO_FPS = 10.0
+#: The runs the videos are drawn from: file stem -> (controller, condition / heavy-arm case).
+VIDEO_RUNS = ("run_rl_free", "run_mpc_free", "run_baseline_free", "run_rl_heavy_reactive",
+              "run_rl_heavy_compensated")
 
 
-def _stage_videos(w: _Writer, ctx: dict, opts: ReportOptions) -> None:
-    from uavarm.animate import RecordedRun, Scene, animate
-    from uavarm.artifacts import run_meta, write_run_files
-
-    if not opts.videos:
-        w.text("## 6. Videos\n\nNot made (`--no-videos`).\n")
-        return
-    sc = w.scenario
-    sims = ctx["compare_sims"]
-    res = ctx["instability"]
-    runs = {f"run_{n}_free": (sims[(n, "free")], {"controller": n, "condition": "free"})
-            for n in ("rl", "mpc", "baseline")}
-    for base in ("reactive", "compensated"):
-        runs[f"run_rl_heavy_{base}"] = (res.case("rl", "heavy", base, "true").sim,
-                                        {"case": f"rl_heavy_{base}"})
-    recorded = {}
-    for name, (sim, extra) in runs.items():
-        meta = run_meta(sc, sim, **extra)
-        meta = split_timings(meta)[0]
-        write_run_files(w.folder, name, sim, meta)
-        recorded[name] = RecordedRun(w.folder / f"{name}.csv", sim.t, sim.q, sim.thrusts, sim.ee,
-                                     sim.target, json.loads(dumps(meta)))
-    w.text("## 6. Videos\n\nEach frame is drawn to scale in the world frame from the run's "
-           "recorded states: the body and rotor arms, the rotor thrusts as arrows "
-           "(0.02 m per N), the arm's links and joints, the EE (violet) with its target (green "
-           "cross) and the last 2 s of both as trails, the obstacles where they are at that "
-           "time, the feasible region's slice at that time (green) and a clock.\n")
-    specs = [
+def _video_specs(heavy_scale: float) -> list[tuple[str, list[str], list[str] | None, str, str]]:
+    """(video, runs, panel titles, caption, command) of the report's three videos."""
+    return [
         ("video_rl", ["run_rl_free"], None,
          "the planned flight with the Q-learner's arm on the free base.",
          "uavarm animate run_rl_free.csv"),
@@ -566,23 +544,94 @@ def _stage_videos(w: _Writer, ctx: dict, opts: ReportOptions) -> None:
          "uavarm animate run_rl_free.csv --compare run_mpc_free.csv run_baseline_free.csv"),
         ("video_heavy", ["run_rl_heavy_reactive", "run_rl_heavy_compensated"],
          ["heavy arm, reactive", "heavy arm, compensated"],
-         f"the heavy arm (link masses x{res.heavy_scale:g}) with the Q-learner: reactive base "
+         f"the heavy arm (link masses x{heavy_scale:g}) with the Q-learner: reactive base "
          f"control against the OSQP compensation, on one time base; a run stopped by an event "
-         f"holds its last state, marked STOPPED.",
+         f"holds its last state, marked STOPPED, while the clock and the obstacles go on.",
          "uavarm animate run_rl_heavy_reactive.csv --compare run_rl_heavy_compensated.csv"),
     ]
+
+
+def _render_videos(folder: str, jobs: list[tuple[str, list[str], list[str] | None]]
+                   ) -> dict[str, tuple[Any, float]]:
+    """Render ``jobs`` (video, run stems, titles) from the run files in ``folder``: what the
+    report's second process runs (one scene, rebuilt from the runs' JSON, for all)."""
+    from uavarm.animate import animate, load_run, scene_of
+
+    out: dict[str, tuple[Any, float]] = {}
+    scene = None
+    for name, stems, titles in jobs:
+        began = time.perf_counter()
+        runs = [load_run(Path(folder) / f"{s}.csv") for s in stems]
+        scene = scene if scene is not None else scene_of(runs[0])
+        width, height = VIDEO_PANEL[len(stems)]
+        info = animate(runs, Path(folder) / f"{name}.mp4", fps=VIDEO_FPS, width=width,
+                       height=height, titles=titles, scene=scene)
+        out[name] = (info, time.perf_counter() - began)
+    return out
+
+
+def _write_video_runs(w: _Writer, runs: dict[str, tuple[Any, dict]]) -> None:
+    from uavarm.artifacts import run_meta, write_run_files
+
+    for name, (sim, extra) in runs.items():
+        write_run_files(w.folder, name, sim, split_timings(run_meta(w.scenario, sim, **extra))[0])
+
+
+def _start_videos(w: _Writer, ctx: dict, opts: ReportOptions) -> None:
+    """After the comparison: write its runs and start drawing the first two videos in a second
+    process (the report's own runs on one core; the drawing takes the other)."""
+    if not opts.videos:
+        return
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    sims = ctx["compare_sims"]
+    _write_video_runs(w, {f"run_{n}_free": (sims[(n, "free")], {"controller": n,
+                                                                "condition": "free"})
+                          for n in ("rl", "mpc", "baseline")})
+    pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
+    ctx["video_pool"] = pool
+    jobs = [(name, stems, titles) for name, stems, titles, _, _ in _video_specs(0.0)[:2]]
+    ctx["video_future"] = pool.submit(_render_videos, str(w.folder), jobs)
+
+
+def _stage_videos(w: _Writer, ctx: dict, opts: ReportOptions) -> None:
+    if not opts.videos:
+        w.text("## 6. Videos\n\nNot made (`--no-videos`).\n")
+        return
+    from uavarm.animate import Scene
+
+    sc, res = w.scenario, ctx["instability"]
+    _write_video_runs(w, {f"run_rl_heavy_{b}": (res.case("rl", "heavy", b, "true").sim,
+                                                 {"case": f"rl_heavy_{b}"})
+                          for b in ("reactive", "compensated")})
+    specs = _video_specs(res.heavy_scale)
+    # the third here, while the second process draws the first two
     sp = ctx["plan"]
-    scene = Scene(sc.load_robot(), tuple(sp.obstacles), sp.region)  # as the runs flew them
+    scene = Scene(sc.load_robot(), tuple(sp.obstacles), sp.region)
+    from uavarm.animate import animate, load_run
+
+    name, stems, titles, _, _ = specs[2]
+    began = time.perf_counter()
+    width, height = VIDEO_PANEL[len(stems)]
+    info = animate([load_run(w.folder / f"{s}.csv") for s in stems], w.folder / f"{name}.mp4",
+                   fps=VIDEO_FPS, width=width, height=height, titles=titles, scene=scene)
+    done = {name: (info, time.perf_counter() - began)}
+    done.update(ctx["video_future"].result())
+    w.text("## 6. Videos\n\nEach frame is drawn to scale in the world frame from the run's "
+           "recorded states: the body and rotor arms, the rotor thrusts as arrows "
+           "(0.02 m per N), the arm's links and joints, the EE (violet) with its target (green "
+           "cross) and the last 2 s of both as trails, the obstacles where they are at that "
+           "time, the feasible region's slice at that time (green) and a clock. Each run's CSV "
+           "holds every state, input, estimate and thrust at 200 Hz; its events and figures of "
+           "merit are beside it (`_events.csv`, `.json`).\n")
     videos = {}
-    for name, names, titles, caption, command in specs:
-        width, height = VIDEO_PANEL[len(names)]
-        t0 = time.perf_counter()
-        info = animate([recorded[n] for n in names], w.folder / f"{name}.mp4", fps=VIDEO_FPS,
-                       width=width, height=height, titles=titles, scene=scene)
-        w.video(info, caption, [f"{n}.csv" for n in names], command)
+    for name, stems, _titles, caption, command in specs:
+        info, seconds = done[name]
+        w.video(info, caption, [f"{s}.csv" for s in stems], command)
         videos[name] = {**info.as_dict(), "path": info.path.name,
                         "poster": info.poster.name if info.poster else None,
-                        "render_seconds": time.perf_counter() - t0}
+                        "render_seconds": seconds}
     ctx["metrics"]["videos"] = videos
 
 
@@ -593,7 +642,7 @@ STAGES: dict[str, tuple[Callable, tuple[str, ...]]] = {
     "compare": (_stage_compare, ("plan",)),
     "compare_three_joint": (_stage_three_joint, ("compare",)),
     "instability": (_stage_instability, ("plan",)),
-    "videos": (_stage_videos, ("compare", "instability")),
+    "videos": (_stage_videos, ("compare", "instability")),  # started after compare
 }
 
 
@@ -616,7 +665,7 @@ def write_report(scenario: Scenario, out: str | os.PathLike[str],
     result = ReportResult(out)
     began = time.perf_counter()
     ctx: dict[str, Any] = {"metrics": {}}
-    with staged_dir(out, owns=REPORT_FILES) as tmp:
+    with staged_dir(out, owns=REPORT_FILES) as tmp, _closing(ctx):
         w = _Writer(tmp, scenario)
         for k, (name, (stage, needs)) in enumerate(STAGES.items(), start=1):
             missing = [n for n in needs if n in result.failed]
@@ -647,6 +696,17 @@ def write_report(scenario: Scenario, out: str | os.PathLike[str],
         (tmp / "index.md").write_text(_index(scenario, result, w.sections, opts),
                                       encoding="utf-8")
     return result
+
+
+@contextlib.contextmanager
+def _closing(ctx: dict):
+    """Shut the videos' second process down however the report ends."""
+    try:
+        yield
+    finally:
+        pool = ctx.get("video_pool")
+        if pool is not None:
+            pool.shutdown(wait=True, cancel_futures=True)
 
 
 def _index(scenario: Scenario, result: ReportResult, sections: list[str],
