@@ -199,7 +199,8 @@ def _high_fd(fd: int) -> int:
 class DevTools:
     """A minimal Chrome DevTools Protocol client over ``--remote-debugging-pipe``."""
 
-    def __init__(self, executable: str, profile: Path, log: Path) -> None:
+    def __init__(self, executable: str, profile: Path, log: Path,
+                 flags: tuple[str, ...] = ()) -> None:
         to_browser_r, self._to_browser = (_high_fd(fd) for fd in os.pipe())
         self._from_browser, from_browser_w = (_high_fd(fd) for fd in os.pipe())
         # Chromium reads commands on fd 3 and writes replies and events on fd 4
@@ -207,7 +208,7 @@ class DevTools:
                   f"{to_browser_r}<&- {from_browser_w}>&-")
         self._log = log.open("wb")
         self.proc = subprocess.Popen(
-            ["/bin/bash", "-c", script, executable, *CHROMIUM_FLAGS,
+            ["/bin/bash", "-c", script, executable, *CHROMIUM_FLAGS, *flags,
              f"--user-data-dir={profile}", "--remote-debugging-pipe", "about:blank"],
             pass_fds=(to_browser_r, from_browser_w), stdin=subprocess.DEVNULL,
             stdout=self._log, stderr=subprocess.STDOUT)

@@ -663,6 +663,53 @@ def cmd_animate(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_view(args: argparse.Namespace) -> int:
+    import time
+
+    from uavarm.robots import load_robot
+    from uavarm.view import Viewer, check_port
+
+    robot = load_robot(args.urdf, lock=dict(args.lock or ()), allow_no_hover=True)
+    check_port(args.port)  # before the run is read: one line for a port in use
+    run = None
+    if args.run:
+        from uavarm.animate import load_run
+
+        run = load_run(args.run)
+        if run.q.shape[1] != robot.nq:
+            raise UavarmError(f"{args.run}: {run.q.shape[1] - 3} arm angles per state, but "
+                              f"{robot.name} has {robot.n_arm} arm joints")
+    import contextlib
+    import io
+
+    with contextlib.redirect_stdout(io.StringIO()):  # meshcat prints its own URL banner
+        viewer = Viewer(robot, args.port)
+    print(f"uavarm view: {robot.name} at {viewer.url} (Ctrl-C to stop)", flush=True)
+    end = time.monotonic() + args.seconds if args.seconds else math.inf
+    try:
+        if run is None:
+            viewer.show(pin_neutral_pose(robot))
+            while time.monotonic() < end:
+                time.sleep(0.2)
+        else:
+            while time.monotonic() < end:
+                viewer.play(run.t, run.q, fps=args.fps, stop=lambda: time.monotonic() >= end)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        viewer.close()
+    return 0
+
+
+def pin_neutral_pose(robot):
+    """The configuration the viewer shows without a run: base at the origin, level, arm at 0
+    (clipped into its limits)."""
+    import numpy as np
+
+    q_arm = np.clip(np.zeros(robot.n_arm), robot.arm_lower, robot.arm_upper)
+    return robot.configuration((0.0, 0.0, 0.0), q_arm)
+
+
 def _finite_float(text: str) -> float:
     """argparse type: a finite number."""
     try:
@@ -933,6 +980,26 @@ def build_parser() -> argparse.ArgumentParser:
     an.add_argument("--json", action="store_true", help="print what was written as JSON")
     an.add_argument("--quiet", action="store_true", help="no progress on stderr")
     an.set_defaults(func=cmd_animate)
+
+    vw = sub.add_parser(
+        "view", help="open the robot in a browser viewer (meshcat) and play a run",
+        description="Serve the robot from its URDF on http://127.0.0.1:PORT/static/ through "
+                    "Pinocchio's MeshcatVisualizer (primitive shapes where the URDF has no "
+                    "visual geometry) and, with RUN, play the run's recorded states in a loop. "
+                    "Prints the URL and runs until Ctrl-C. Needs the optional extra view "
+                    "(uv sync --extra view).")
+    vw.add_argument("urdf", help="shipped variant name or path to a .urdf file")
+    vw.add_argument("run", nargs="?", default=None,
+                    help="a run folder or a run's CSV (track --out, report) to play")
+    vw.add_argument("--port", type=int, default=7000,
+                    help="port of the web page on 127.0.0.1 (default 7000)")
+    vw.add_argument("--fps", type=_positive_float, default=30.0,
+                    help="frames per second of the playback (default 30)")
+    vw.add_argument("--seconds", type=_positive_float, default=None,
+                    help="stop after this many seconds (default: run until Ctrl-C)")
+    vw.add_argument("--lock", action="append", type=_lock_pair, default=None,
+                    metavar="NAME=ANGLE", help="hold arm joint NAME fixed at ANGLE [rad]")
+    vw.set_defaults(func=cmd_view)
 
     i = sub.add_parser("info", help="summarise a URDF variant: joints, limits, masses, reach",
                        description="Load a URDF (a shipped variant's name, e.g. quadrotor_2link, "
