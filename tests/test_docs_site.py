@@ -123,6 +123,16 @@ def test_report_keeps_timings_out_of_the_tracked_files(built):
             assert v not in ("inf", "-inf", "nan", "Infinity", "NaN"), path
 
     walk(metrics)
+    # figures no wider than the page shows them at 8 pt text or more (plots.MAX_WIDTH_IN)
+    from matplotlib.image import imread
+
+    from uavarm.plots import DPI, MAX_WIDTH_IN
+
+    for png in folder.glob("*.png"):
+        if png.stem.startswith("video_"):
+            continue  # posters: frames of the videos, not figures
+        width = imread(png).shape[1]
+        assert width <= MAX_WIDTH_IN * DPI * 1.05, (png.name, width)
     timings = json.loads((folder / "timings.json").read_text(encoding="utf-8"))
     assert timings["seconds"] > 0 and set(timings["stage_seconds"]) >= {"plan", "videos"}
     header = (folder / "table1.csv").read_text(encoding="utf-8").splitlines()[0].split(",")
