@@ -79,6 +79,30 @@ def test_thrust_arrows_grow_with_the_thrust(default_robot):
     assert rear[:, 1].min() < front[:, 1].min() - 10
 
 
+def test_region_and_obstacles_fill_where_they_are(default_robot):
+    """The region's polygon is filled inside and only there; an obstacle is drawn where it is at
+    the snapshot's time."""
+    r = default_robot
+    q = r.configuration((2.5, 0.3, 0.0), (0.0, 0.0))
+    ring = np.array([[0.0, 1.0], [2.0, 1.0], [2.0, 2.0], [0.0, 2.0]])
+    obs = CircleObstacle((-0.5, 0.5), 0.2, (1.0, 0.0))  # at x = 0.5 when t = 1
+    ren = SceneRenderer(r, 480, 360, view=VIEW)
+    img = ren.rgb(Snapshot(1.0, q, region=ring, obstacles=(obs,)))
+
+    def px(x, z):
+        c, row = ren.to_pixel((x, z))
+        return img[int(row), int(c)]
+
+    white = np.array([255, 255, 255])
+    for inside in ((0.2, 1.8), (1.8, 1.2), (1.0, 1.5)):
+        assert not np.array_equal(px(*inside), white), inside
+    for outside in ((-0.5, 1.5), (1.0, 2.3), (2.3, 1.5)):
+        assert np.array_equal(px(*outside), white), outside
+    grey = np.round(np.array(to_rgb(COLORS["obstacle"])) * 255)
+    assert np.abs(px(0.5, 0.5) - (0.8 * grey + 0.2 * 255)).max() < 3  # alpha 0.8 on white
+    assert np.array_equal(px(-0.5, 0.5), white)  # where it was at t = 0
+
+
 def test_draw_scene_on_given_axes_returns_its_artists(default_robot):
     from matplotlib.figure import Figure
 

@@ -321,7 +321,7 @@ def animate(paths: Sequence[str | os.PathLike[str]] | Sequence[RecordedRun],
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    from uavarm.drawing import draw_scene
+    from uavarm.drawing import SceneArtists
 
     if not paths:
         raise AnimationError("no run to animate")
@@ -380,19 +380,17 @@ def animate(paths: Sequence[str | os.PathLike[str]] | Sequence[RecordedRun],
     try:
         with rc_context({"animation.ffmpeg_path": exe}):
             writer = FFMpegWriter(fps=fps, codec=codec, extra_args=extra + ["-f", fmt])
-            artists: list = []
+            panels = [SceneArtists(ax, robot) for ax in axes]
             with writer.saving(fig, str(tmp), dpi):
                 for k, t in enumerate(times):
-                    for a in artists:
-                        a.remove()
-                    artists = []
-                    for ax, run, scene, label in zip(axes, runs, scenes, labels, strict=True):
+                    for panel, run, scene, label in zip(panels, runs, scenes, labels,
+                                                        strict=True):
                         snap = snapshot_at(run, scene, float(t))
                         stop = run.stop
                         tag = label
                         if stop is not None and t >= stop[0] - 1e-9:
                             tag = f"{label}\nSTOPPED at {stop[0]:.2f} s: {stop[1]}"
-                        artists += draw_scene(ax, robot, snap, view=view, title=tag)
+                        panel.update(snap, view=view, title=tag)
                     writer.grab_frame()
                     if poster_path is not None and k == mid:
                         from uavarm._io import atomic_open

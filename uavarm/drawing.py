@@ -26,13 +26,15 @@ from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
-from matplotlib.patches import Circle, FancyArrow, Polygon, Rectangle
+from matplotlib.patches import Circle, FancyArrow, PathPatch, Polygon, Rectangle
+from matplotlib.path import Path
+from matplotlib.text import Text
 from numpy.typing import NDArray
 
 from uavarm.model import AerialManipulator
 
-__all__ = ["COLORS", "SceneRenderer", "Snapshot", "arm_points", "draw_scene", "fit_view",
-           "render_rgb"]
+__all__ = ["COLORS", "SceneArtists", "SceneRenderer", "Snapshot", "arm_points", "draw_scene",
+           "fit_view", "render_rgb"]
 
 THRUST_SCALE = 0.02  # [m/N] arrow length per newton of rotor thrust (15 N -> 0.3 m)
 BODY_HALF_HEIGHT = 0.04  # [m] half the drawn body's height
@@ -136,15 +138,162 @@ def _rings(region) -> list[NDArray]:
     return [np.asarray(r, dtype=float) for r in region]
 
 
-def _patch(ax: Axes, patch):
-    """Add ``patch`` in data coordinates without autoscaling (the view sets the limits; the
-    autoscale walk over a region's many vertices would cost more than the drawing)."""
-    return ax.add_artist(patch)
+def _outline_path(rings) -> Path:
+    """One compound path of the region's rings (holes included), or an empty one."""
+    rings = [r for r in _rings(rings) if len(r) >= 3]
+    if not rings:
+        return Path(np.zeros((1, 2)))
+    # closed=True takes the last vertex for the closing code: repeat the first one there
+    return Path.make_compound_path(*(Path(np.vstack((r, r[:1])), closed=True)
+                                     for r in (np.asarray(r, dtype=float) for r in rings)))
 
 
-def _line(ax: Axes, x, y, **kw) -> Line2D:
-    """A line in data coordinates, added without autoscaling (see :func:`_patch`)."""
-    return ax.add_artist(Line2D(x, y, **kw))
+class SceneArtists:
+    """The artists of one scene on ``ax``, made once and moved to each :class:`Snapshot` by
+    :meth:`update` (an animation or a renderer makes no new artist per frame).
+
+    They are added without autoscaling: the view sets the limits (the autoscale walk over a
+    region's many vertices would cost more than the drawing). Parameters as for
+    :func:`draw_scene`.
+    """
+
+    def __init__(self, ax: Axes, robot: AerialManipulator, *,
+                 thrust_scale: float = THRUST_SCALE, clock: bool = True) -> None:
+        self.ax, self.robot, self.thrust_scale = ax, robot, float(thrust_scale)
+        add = ax.add_artist
+        C = COLORS
+
+        def line(**kw) -> Line2D:
+            return add(Line2D([], [], **kw))
+
+        self.region = add(PathPatch(Path(np.zeros((1, 2))), fc=C["region"], ec=C["region"],
+                                    alpha=0.12, lw=0.8, zorder=1))
+        self.obstacles: list = []
+        self._obstacle_kinds: tuple = ()
+        self.target_trail = line(color=C["target_trail"], lw=1.5, zorder=3)
+        self.ee_trail = line(color=C["ee_trail"], lw=1.5, zorder=3)
+        self.body = add(Polygon(np.zeros((4, 2)), closed=True, fc=C["body"], ec="none",
+                                zorder=4))
+        self.rotor_arms = line(color=C["rotor"], lw=2.5, zorder=4, solid_capstyle="butt")
+        self.discs = [line(color=C["rotor"], lw=3.0, zorder=4, solid_capstyle="round")
+                      for _ in range(2)]
+        self.masts = [line(color=C["rotor"], lw=1.5, zorder=4) for _ in range(2)]
+        self.arrows = [add(FancyArrow(0.0, 0.0, 0.0, 1e-3, width=0.02, head_width=0.06,
+                                      head_length=1e-3, length_includes_head=True,
+                                      fc=C["thrust"], ec="none", zorder=5))
+                       for _ in range(2)]
+        self.links = line(color=C["link"], lw=3.5, zorder=6, solid_capstyle="round")
+        self.mount = line(color=C["body"], lw=2.5, zorder=5)
+        self.joints = line(ls="none", marker="o", ms=5, mfc="white", mec=C["joint"], mew=1.5,
+                           zorder=7)
+        self.target = line(ls="none", marker="x", ms=9, mew=2.0, color=C["target"], zorder=8)
+        self.ee = line(ls="none", marker="o", ms=7, mfc=C["ee"], mec="none", zorder=9)
+        self.clock = add(Text(0.02, 0.97, "", transform=ax.transAxes, ha="left", va="top",
+                              fontsize=10, family="monospace", zorder=10)) if clock else None
+        self.title = add(Text(0.98, 0.97, "", transform=ax.transAxes, ha="right", va="top",
+                              fontsize=10, zorder=10))
+
+    def _set_obstacles(self, obstacles: tuple, t: float) -> None:
+        kinds = tuple(hasattr(o, "radius") for o in obstacles)
+        if kinds != self._obstacle_kinds:  # new obstacles: new patches
+            for p in self.obstacles:
+                p.remove()
+            self.obstacles = [
+                self.ax.add_artist(Circle((0, 0), 1.0, fc=COLORS["obstacle"], ec="none",
+                                          alpha=0.8, zorder=2) if circle else
+                                   Rectangle((0, 0), 1.0, 1.0, fc=COLORS["obstacle"],
+                                             ec="none", alpha=0.8, zorder=2))
+                for circle in kinds]
+            self._obstacle_kinds = kinds
+        for obs, patch in zip(obstacles, self.obstacles, strict=True):
+            c = obs.position(t)
+            if hasattr(obs, "radius"):
+                patch.set_center(c)
+                patch.set_radius(obs.radius)
+            else:
+                w, h = obs.size
+                patch.set_xy((c[0] - w / 2, c[1] - h / 2))
+                patch.set_width(w)
+                patch.set_height(h)
+
+    def update(self, snap: Snapshot, *, view: tuple[float, float, float, float] | None = None,
+               title: str | None = None) -> list:
+        """Move every artist to ``snap`` and set the view; returns the artists.
+
+        Raises
+        ------
+        ValueError
+            For a configuration of the wrong length or a malformed view.
+        """
+        robot, ax = self.robot, self.ax
+        q = np.asarray(snap.q, dtype=float)
+        if q.shape != (robot.nq,):
+            raise ValueError(f"snapshot q must have shape ({robot.nq},), got {q.shape}")
+        if view is None:
+            view = fit_view(q[:2], robot.reach + VIEW_PAD, 1.0)
+        x0, x1, z0, z1 = _check_view(view)
+        ax.set_xlim(x0, x1)
+        ax.set_ylim(z0, z1)
+        ax.set_aspect("equal", adjustable="box")
+
+        self.region.set_path(_outline_path(snap.region))
+        self._set_obstacles(tuple(snap.obstacles), float(snap.t))
+        for art, tr in ((self.target_trail, snap.target_trail), (self.ee_trail, snap.ee_trail)):
+            tr = np.zeros((0, 2)) if tr is None or len(tr) < 2 else np.asarray(tr, dtype=float)
+            art.set_data(tr[:, 0], tr[:, 1])
+
+        # body, rotor arms and rotors (body frame -> world)
+        base = q[:3]
+        r_arm = robot.thrust.rotor_arm
+        hb = BODY_HALF_HEIGHT
+        self.body.set_xy(robot.body_to_world(base, [[-r_arm / 2, -hb], [r_arm / 2, -hb],
+                                                    [r_arm / 2, hb], [-r_arm / 2, hb]]))
+        arms = robot.body_to_world(base, [[-r_arm, 0.0], [r_arm, 0.0]])
+        self.rotor_arms.set_data(arms[:, 0], arms[:, 1])
+        up = robot.body_to_world((0.0, 0.0, base[2]), [0.0, 1.0])  # body z in the world
+        thrusts = None if snap.thrusts is None else np.asarray(snap.thrusts, dtype=float)
+        for k, sx in enumerate((r_arm, -r_arm)):  # front (body +x), rear
+            disc = robot.body_to_world(base, [[sx - ROTOR_HALF_SPAN, ROTOR_RISE],
+                                              [sx + ROTOR_HALF_SPAN, ROTOR_RISE]])
+            self.discs[k].set_data(disc[:, 0], disc[:, 1])
+            mast = robot.body_to_world(base, [[sx, 0.0], [sx, ROTOR_RISE]])
+            self.masts[k].set_data(mast[:, 0], mast[:, 1])
+            length = 0.0 if thrusts is None else max(0.0, float(thrusts[k])) * self.thrust_scale
+            arrow = self.arrows[k]
+            arrow.set_visible(length > 1e-6)
+            if length > 1e-6:
+                p = robot.body_to_world(base, [sx, ROTOR_RISE])
+                arrow.set_data(x=p[0], y=p[1], dx=up[0] * length, dy=up[1] * length,
+                               head_length=min(0.05, 0.5 * length))
+
+        # arm: body centre -> shoulder -> joints -> EE, from the model's geometry
+        pts = arm_points(robot, q)
+        self.links.set_data(pts[:, 0], pts[:, 1])
+        self.mount.set_data([base[0], pts[0, 0]], [base[1], pts[0, 1]])
+        self.joints.set_data(pts[:-1, 0], pts[:-1, 1])
+        if snap.target is not None:
+            tg = np.asarray(snap.target, dtype=float)
+            self.target.set_data([tg[0]], [tg[1]])
+        else:
+            self.target.set_data([], [])
+        self.ee.set_data([pts[-1, 0]], [pts[-1, 1]])
+        if self.clock is not None:
+            self.clock.set_text(f"t = {float(snap.t):5.2f} s")
+        self.title.set_text(title or "")
+        return self.artists
+
+    @property
+    def artists(self) -> list:
+        """Every artist of the scene."""
+        out = [self.region, *self.obstacles, self.target_trail, self.ee_trail, self.body,
+               self.rotor_arms, *self.discs, *self.masts, *self.arrows, self.links, self.mount,
+               self.joints, self.target, self.ee, self.title]
+        return out + ([self.clock] if self.clock is not None else [])
+
+    def remove(self) -> None:
+        """Take every artist off the axes."""
+        for a in self.artists:
+            a.remove()
 
 
 def draw_scene(ax: Axes, robot: AerialManipulator, snap: Snapshot, *,
@@ -171,92 +320,20 @@ def draw_scene(ax: Axes, robot: AerialManipulator, snap: Snapshot, *,
     title
         Optional label in the top-right corner (a controller's name, say).
 
+    For many frames on the same axes keep a :class:`SceneArtists` and call its
+    :meth:`~SceneArtists.update` (what this function does once).
+
     Raises
     ------
     ValueError
         For a configuration of the wrong length or a malformed view.
     """
-    q = np.asarray(snap.q, dtype=float)
-    if q.shape != (robot.nq,):
-        raise ValueError(f"snapshot q must have shape ({robot.nq},), got {q.shape}")
-    if view is None:
-        view = fit_view(q[:2], robot.reach + VIEW_PAD, 1.0)
-    x0, x1, z0, z1 = _check_view(view)
-    ax.set_xlim(x0, x1)
-    ax.set_ylim(z0, z1)
-    ax.set_aspect("equal", adjustable="box")
-    out: list = []
-    add = out.append
-
-    for ring in _rings(snap.region):
-        if len(ring) >= 3:
-            add(_patch(ax, Polygon(ring, closed=True, fc=COLORS["region"], ec=COLORS["region"],
-                                     alpha=0.12, lw=0.8, zorder=1)))
-    for obs in snap.obstacles:
-        c = obs.position(float(snap.t))
-        if hasattr(obs, "radius"):
-            patch = Circle(c, obs.radius, fc=COLORS["obstacle"], ec="none", alpha=0.8, zorder=2)
-        else:
-            w, h = obs.size
-            patch = Rectangle((c[0] - w / 2, c[1] - h / 2), w, h, fc=COLORS["obstacle"],
-                              ec="none", alpha=0.8, zorder=2)
-        add(_patch(ax, patch))
-    for key in ("target_trail", "ee_trail"):
-        tr = getattr(snap, key)
-        if tr is not None and len(tr) > 1:
-            tr = np.asarray(tr, dtype=float)
-            add(_line(ax, tr[:, 0], tr[:, 1], color=COLORS[key], lw=1.5, zorder=3))
-
-    # body, rotor arms and rotors (body frame -> world)
-    base = q[:3]
-    r_arm = robot.thrust.rotor_arm
-    hb = BODY_HALF_HEIGHT
-    body = robot.body_to_world(base, [[-r_arm / 2, -hb], [r_arm / 2, -hb], [r_arm / 2, hb],
-                                      [-r_arm / 2, hb]])
-    add(_patch(ax, Polygon(body, closed=True, fc=COLORS["body"], ec="none", zorder=4)))
-    arms = robot.body_to_world(base, [[-r_arm, 0.0], [r_arm, 0.0]])
-    add(_line(ax, arms[:, 0], arms[:, 1], color=COLORS["rotor"], lw=2.5, zorder=4,
-              solid_capstyle="butt"))
-    up = robot.body_to_world((0.0, 0.0, base[2]), [0.0, 1.0])  # body z in the world
-    for k, sx in enumerate((r_arm, -r_arm)):  # front (body +x), rear
-        disc = robot.body_to_world(base, [[sx - ROTOR_HALF_SPAN, ROTOR_RISE],
-                                          [sx + ROTOR_HALF_SPAN, ROTOR_RISE]])
-        add(_line(ax, disc[:, 0], disc[:, 1], color=COLORS["rotor"], lw=3.0, zorder=4,
-                  solid_capstyle="round"))
-        mast = robot.body_to_world(base, [[sx, 0.0], [sx, ROTOR_RISE]])
-        add(_line(ax, mast[:, 0], mast[:, 1], color=COLORS["rotor"], lw=1.5, zorder=4))
-        if snap.thrusts is not None:
-            f = float(np.asarray(snap.thrusts, dtype=float)[k])
-            length = max(0.0, f) * thrust_scale
-            if length > 1e-6:
-                p = robot.body_to_world(base, [sx, ROTOR_RISE])
-                add(_patch(ax, FancyArrow(p[0], p[1], up[0] * length, up[1] * length,
-                                            width=0.02, head_width=0.06,
-                                            head_length=min(0.05, 0.5 * length),
-                                            length_includes_head=True, fc=COLORS["thrust"],
-                                            ec="none", zorder=5)))
-
-    # arm: body centre -> shoulder -> joints -> EE, from the model's kinematics
-    pts = arm_points(robot, q)
-    chain = np.vstack((base[:2], pts))
-    add(_line(ax, chain[1:, 0], chain[1:, 1], color=COLORS["link"], lw=3.5, zorder=6,
-              solid_capstyle="round"))
-    add(_line(ax, chain[:2, 0], chain[:2, 1], color=COLORS["body"], lw=2.5, zorder=5))
-    add(_line(ax, pts[:-1, 0], pts[:-1, 1], ls="none", marker="o", ms=5, mfc="white",
-              mec=COLORS["joint"], mew=1.5, zorder=7))
-    if snap.target is not None:
-        tg = np.asarray(snap.target, dtype=float)
-        add(_line(ax, [tg[0]], [tg[1]], ls="none", marker="x", ms=9, mew=2.0,
-                  color=COLORS["target"], zorder=8))
-    add(_line(ax, [pts[-1, 0]], [pts[-1, 1]], ls="none", marker="o", ms=7, mfc=COLORS["ee"],
-              mec="none", zorder=9))
-    if clock:
-        add(ax.text(0.02, 0.97, f"t = {float(snap.t):5.2f} s", transform=ax.transAxes,
-                    ha="left", va="top", fontsize=10, family="monospace", zorder=10))
-    if title:
-        add(ax.text(0.98, 0.97, title, transform=ax.transAxes, ha="right", va="top",
-                    fontsize=10, zorder=10))
-    return out
+    scene = SceneArtists(ax, robot, thrust_scale=thrust_scale, clock=clock)
+    try:
+        return scene.update(snap, view=view, title=title)
+    except ValueError:
+        scene.remove()
+        raise
 
 
 class SceneRenderer:
@@ -293,19 +370,16 @@ class SceneRenderer:
         self.ax = self.figure.add_axes((0.0, 0.0, 1.0, 1.0))
         self.ax.set_axis_off()
         self.ax.set_facecolor("white")
-        self._artists: list = []
-        self._draw_kw = draw_kw
+        self.scene = SceneArtists(self.ax, robot, **draw_kw)
 
     def rgb(self, snap: Snapshot) -> NDArray[np.uint8]:
         """The snapshot as an image (height, width, 3) uint8."""
-        for a in self._artists:
-            a.remove()
         view = self._fixed
         if view is None:
             view = fit_view(np.asarray(snap.q, dtype=float)[:2], self.robot.reach + VIEW_PAD,
                             self._aspect)
         self.view = view
-        self._artists = draw_scene(self.ax, self.robot, snap, view=view, **self._draw_kw)
+        self.scene.update(snap, view=view)
         self.ax.set_position((0.0, 0.0, 1.0, 1.0))
         self.canvas.draw()
         return np.asarray(self.canvas.buffer_rgba())[..., :3].copy()

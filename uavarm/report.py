@@ -72,8 +72,8 @@ TIMING_KEYS = frozenset({
     "seconds", "stage_seconds", "planning_seconds", "solve_seconds", "train_seconds",
     "train_seconds_mean", "updates_per_second", "episodes_per_second", "build_seconds",
     "compile_seconds", "dp_seconds", "eval_seconds", "setup_s", "step_ms", "wall_s",
-    "real_time_factor", "qp_solve_mean_s", "qp_solve_max_s", "qp_solve_p95_s",
-    "step_median_ms", "step_p95_ms", "render_seconds", "encode_seconds"})
+    "real_time_factor", "qp_solve_mean_s", "qp_solve_max_s", "qp_wall_mean_s",
+    "step_median_ms", "step_p95_ms", "solver_median_ms", "render_seconds"})
 
 
 def split_timings(value: Any) -> tuple[Any, Any]:
