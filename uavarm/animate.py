@@ -320,6 +320,7 @@ def animate(paths: Sequence[str | os.PathLike[str]] | Sequence[RecordedRun],
     from matplotlib.animation import FFMpegWriter
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
+    from matplotlib.lines import Line2D
 
     from uavarm.drawing import SceneArtists
 
@@ -361,11 +362,10 @@ def animate(paths: Sequence[str | os.PathLike[str]] | Sequence[RecordedRun],
     fig = Figure(figsize=(n * width / dpi, height / dpi), dpi=dpi)
     FigureCanvasAgg(fig)
     axes = [fig.add_axes((k / n, 0.0, 1.0 / n, 1.0)) for k in range(n)]
-    for ax in axes:  # no ticks; a light frame parts the panels
-        ax.set_xticks([])
-        ax.set_yticks([])
-        for sp in ax.spines.values():
-            sp.set_color("0.8")
+    for ax in axes:
+        ax.set_axis_off()
+    for k in range(1, n):  # a light line parts the panels
+        fig.add_artist(Line2D([k / n, k / n], [0.0, 1.0], color="0.75", lw=1.0))
     codec, fmt, extra = FORMATS[out.suffix.lower()]
     remove_stale_temporaries(out)
     fd, tmp_name = tempfile.mkstemp(prefix=temporary_prefix(out), suffix=out.suffix,

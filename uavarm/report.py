@@ -525,9 +525,11 @@ def _stage_instability(w: _Writer, ctx: dict, opts: ReportOptions) -> None:
           np.column_stack([est.t, est.base[:, :3], est.base_estimate[:, :3]]))
 
 
-#: The report's videos: width x height of each panel [px], frames per second.
+#: The report's videos: width x height of each panel [px], frames per second. At 8 frames per
+#: second the three cost about 11 s of CPU (the drawing; ffmpeg about 1 s more), which the
+#: report's second process mostly takes off its critical path.
 VIDEO_PANEL = {1: (480, 360), 2: (400, 300), 3: (320, 240)}
-VIDEO_FPS = 10.0
+VIDEO_FPS = 8.0
 #: The runs the videos are drawn from: file stem -> (controller, condition / heavy-arm case).
 VIDEO_RUNS = ("run_rl_free", "run_mpc_free", "run_baseline_free", "run_rl_heavy_reactive",
               "run_rl_heavy_compensated")
