@@ -302,6 +302,9 @@ def draw_scene(ax: Axes, robot: AerialManipulator, snap: Snapshot, *,
                title: str | None = None) -> list:
     """Draw ``snap`` onto ``ax`` to scale (equal aspect) and return the artists added.
 
+    For many frames on the same axes keep a :class:`SceneArtists` and move it with its
+    ``update`` method (what this function does once).
+
     Parameters
     ----------
     ax
@@ -319,9 +322,6 @@ def draw_scene(ax: Axes, robot: AerialManipulator, snap: Snapshot, *,
         Write ``t = ... s`` in the top-left corner.
     title
         Optional label in the top-right corner (a controller's name, say).
-
-    For many frames on the same axes keep a :class:`SceneArtists` and call its
-    :meth:`~SceneArtists.update` (what this function does once).
 
     Raises
     ------
