@@ -495,7 +495,8 @@ def _compare_job(payload: tuple) -> dict[str, Any]:
     plan is found) is run on the plan of the scenario's own robot when that keeps the target
     within the variant's reach: the same base motion for both, as in the instability study. The
     result says which plan was flown (``base``) and why."""
-    scenario, urdf, seeds, episodes, duration, replan, out = payload
+    scenario, urdf, seeds, episodes, duration, *more = payload
+    replan, out = (*more, False, None)[:2]  # (replan, folder for the runs) when given
     from uavarm.errors import UavarmError
     from uavarm.plan_cache import planned_trajectory
 
