@@ -153,6 +153,20 @@ def test_bad_runs_are_one_line_and_exit_2(short_run, tmp_path, capsys):
     assert "cannot write" in capsys.readouterr().err
 
 
+def test_a_missing_encoder_is_one_line_and_no_file(short_run, tmp_path, capsys, monkeypatch):
+    import imageio_ffmpeg
+
+    def gone():
+        raise RuntimeError("No ffmpeg exe could be found")
+
+    _, out = short_run
+    monkeypatch.setattr(imageio_ffmpeg, "get_ffmpeg_exe", gone)
+    assert main(["animate", str(out), "--out", str(tmp_path / "v.mp4")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "no video encoder" in err
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_track_out_writes_the_run(tmp_path, capsys):
     out = tmp_path / "trk"
     code = main(["track", "--controller", "baseline", "--base-trajectory",
