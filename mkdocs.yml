@@ -92,6 +92,7 @@ nav:
       - Thrust compensator: concepts/compensator.md
       - Estimation: concepts/estimation.md
       - Metrics: concepts/metrics.md
+      - "Deep RL: environment and DQN": concepts/deep-rl.md
   - Scenario file: scenario.md
   - Command line: cli.md
   - API reference:

@@ -628,7 +628,10 @@ def _search(args: tuple) -> tuple:
             f"that plans must start under 'if __name__ == \"__main__\":'"
         ) from exc
     finally:
-        pool.shutdown(wait=False)
+        # wait for the process to exit (it has no work left): an executor shut down without
+        # waiting can leave its process blocked on its queue when the parent exits soon after,
+        # and multiprocessing then waits for that child for ever (seen in compare's workers)
+        pool.shutdown(wait=True)
 
 
 # A planning process is used for one plan only (OMPL's generator can be seeded only before its
@@ -666,8 +669,8 @@ def close_spare_process() -> None:
     first: multiprocessing joins a process's children before the process exits, and the spare
     would wait for work for ever."""
     pool, _SPARE["pool"] = _SPARE["pool"], None
-    if pool is not None:
-        pool.shutdown(wait=False, cancel_futures=True)
+    if pool is not None:  # waits for the warm-up (about 0.5 s): see _search
+        pool.shutdown(wait=True, cancel_futures=True)
 
 
 def _check_region(region: Region) -> None:
