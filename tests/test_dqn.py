@@ -60,6 +60,14 @@ def test_an_agent_for_another_arm_is_refused(default):
         load_agent(PLAN.parent, sc, base)
 
 
+def test_track_with_an_agent_of_another_arm_exits_2(capsys):
+    code = main(["track", "--urdf", "quadrotor_3link", "--controller", "dqn", "--agent",
+                 str(SHIPPED_AGENTS / "quadrotor_2link"), "--base-trajectory", str(PLAN),
+                 "--quiet"])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and "observes 24 entries" in err and len(err.splitlines()) == 1
+
+
 def _weights(model):
     return np.concatenate([p.detach().numpy().ravel() for p in model.policy.parameters()])
 
