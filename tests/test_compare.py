@@ -71,3 +71,17 @@ def test_each_shipped_variant_has_its_task():
         sc = scenario_for_robot(name)
         assert sc.robot == name
         assert sc.name == own.get(name, "default")
+
+
+def test_the_finest_bins_that_fit_are_the_ones_the_budget_error_names():
+    """compare's fallback for a table that does not fit: the bins the refusal suggests, and
+    one more bin does not fit."""
+    from uavarm.control.qlearning.mdp import GIB, bins_that_fit, table_sizes
+
+    best = bins_that_fit(3, 201, 2.0)
+    assert best == 31  # the message of a 3-joint arm at 51 bins says "at most 31 bins"
+    for part in ("total_bytes", "learner_run_bytes", "dp_run_bytes"):
+        assert getattr(table_sizes(3, best, 201), part) <= 2 * GIB
+    assert any(getattr(table_sizes(3, best + 1, 201), part) > 2 * GIB
+               for part in ("total_bytes", "learner_run_bytes", "dp_run_bytes"))
+    assert bins_that_fit(2, 201, 2.0) > 51  # two joints: the default fits

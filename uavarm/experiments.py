@@ -86,13 +86,16 @@ def sim_settings(scenario: Scenario, **overrides: Any) -> SimSettings:
 
 def build_arm_controller(name: str, robot: AerialManipulator, target: Target,
                          base: BaseTrajectory, scenario: Scenario, seed: int, *,
-                         episodes: int | None = None, agents: str | os.PathLike | None = None):
+                         episodes: int | None = None, agents: str | os.PathLike | None = None,
+                         fit_bins: bool = False):
     """An arm controller by name: ``rl`` (trained here on ``base``), ``mpc`` (the CasADi MPC
     with the scenario's ``[mpc] horizon``, the target's period, the base loops' frequencies of
     ``[simulation]`` for its prediction of the base, and the region's elbow branch),
     ``baseline``, or ``dqn`` (a trained agent: :func:`uavarm.control.dqn.find_agent` in
     ``agents``, else the one shipped for the scenario's robot; its training figures are the
-    budget it was trained with).
+    budget it was trained with). ``fit_bins``: where the scenario's bins per joint do not fit
+    the memory budget (a 3-joint arm at 51 bins), the table learns at the finest that do, and
+    the figures' ``note`` says so (``uavarm compare``); otherwise that is an error.
 
     Returns
     -------
@@ -110,13 +113,24 @@ def build_arm_controller(name: str, robot: AerialManipulator, target: Target,
                                base_position_hz=sim.position_hz, base_pitch_hz=sim.attitude_hz)
         return MpcArm(robot, target, base, settings, branch=scenario.region.elbow), None
     if name == "rl":
-        ctl, report = train_rl_controller(robot, target, base, scenario.learning, seed,
+        learning, note = scenario.learning, None
+        from uavarm.control.qlearning.mdp import bins_that_fit
+
+        fit = bins_that_fit(robot.n_arm, target.n, learning.memory_budget_gib)
+        if fit_bins and 2 <= fit < learning.bins:  # the table does not fit: the finest that does
+            note = (f"rl: {learning.bins} bins per joint need more than the memory budget of "
+                    f"{learning.memory_budget_gib:g} GiB for a {robot.n_arm}-joint arm; the "
+                    f"table learns at {fit} bins")
+            learning = replace(learning, bins=fit)
+        ctl, report = train_rl_controller(robot, target, base, learning, seed,
                                           episodes=episodes, pole=pole,
                                           smoothing=scenario.simulation.rl_smoothing,
                                           torque_rate=rate)
         f = report.figures()
-        return ctl, {k: f[k] for k in ("episodes", "train_seconds", "rmse_m", "accuracy_pct",
-                                       "dp_rmse_m")}
+        out = {k: f[k] for k in ("episodes", "train_seconds", "rmse_m", "accuracy_pct",
+                                 "dp_rmse_m")}
+        out["bins"], out["note"] = learning.bins, note
+        return ctl, out
     if name == "dqn":
         from uavarm.control.dqn import find_agent, load_agent
 
@@ -477,7 +491,8 @@ def compare_controllers(scenario: Scenario, base: BaseTrajectory, *,
             if key not in built:
                 began = time.perf_counter()
                 ctl, training = build_arm_controller(name, robot, target, base, scenario, seed,
-                                                     episodes=episodes, agents=agents)
+                                                     episodes=episodes, agents=agents,
+                                                     fit_bins=True)
                 setup = time.perf_counter() - began
                 if name == "dqn":  # the agent's own training time, not its loading
                     setup = training["train_seconds"]
@@ -502,7 +517,8 @@ def compare_controllers(scenario: Scenario, base: BaseTrajectory, *,
                 "step_ms": 1e3 * float(np.median(timed.seconds)) if timed.seconds else None,
                 "setup_s": setup, "max_base_deviation_m": sim.max_base_deviation_m,
                 "max_pitch_rad": sim.max_pitch_rad,
-                "train_env_steps": training.get("env_steps") if name == "dqn" else None})
+                "train_env_steps": training.get("env_steps") if name == "dqn" else None,
+                "note": training.get("note") if training else None})
             if name == "rl" and training is not None and cond == conditions[0][0]:
                 rows.append({"controller": "dp optimum (grid)", "condition": "grid",
                              "completed": True, "events": [], "rmse_m": training["dp_rmse_m"],
@@ -636,7 +652,8 @@ def format_comparison(results: list[dict[str, Any]]) -> str:
             lines.append(f"{res['variant']:<24}task: scenario {res['scenario']}")
         if res.get("base") and res["base"] != "its own plan":
             lines.append(f"{res['variant']:<24}flies {res['base']}")
-        for note in res.get("notes", []):
+        for note in res.get("notes", []) + sorted({r["note"] for r in res["rows"]
+                                                    if r.get("note")}):
             lines.append(f"{res['variant']:<24}{note}")
         budget = next((r for r in res["rows"] if r.get("train_env_steps")), None)
         if budget is not None:

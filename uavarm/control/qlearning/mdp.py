@@ -243,6 +243,14 @@ def largest_bins(n_arm: int, n_samples: int, budget_bytes: int,
     return lo
 
 
+def bins_that_fit(n_arm: int, n_samples: int, budget_gib: float) -> int:
+    """The largest bins per joint with which the tables, the learner's run and the DP optimum
+    all fit ``budget_gib`` [GiB] (0 when not even 2 do): what :func:`check_budget` suggests."""
+    budget = int(budget_gib * GIB)
+    return min(largest_bins(n_arm, n_samples, budget, part)
+               for part in ("total_bytes", "learner_run_bytes", "dp_run_bytes"))
+
+
 def _gib(n_bytes: int) -> str:
     g = n_bytes / GIB
     return f"{g:.3g} GiB" if g < 1e5 else f"{g:.2e} GiB"
