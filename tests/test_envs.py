@@ -34,6 +34,9 @@ def _plant_seed(seed: int) -> int:
     return int(rng.integers(0, 2 ** 31 - 1))
 
 
+# the torque actions are in N m within the URDF's effort limits, as the issue asks, not the
+# [-1, 1] box the checker recommends for agents
+@pytest.mark.filterwarnings("ignore:.*symmetric and normalized space")
 def test_gymnasium_checker_passes_for_both_action_spaces():
     for action in ("discrete", "box"):
         e = gym.make(ENV_ID, base=PLAN, action=action, render_mode="rgb_array", width=160,
@@ -213,10 +216,10 @@ def test_bad_input_is_refused_in_one_line(env):
 
 
 def test_any_arm_the_model_takes():
-    e = ArmTrackingEnv(urdf="quadrotor_3link", condition="prescribed",
-                       base=_three_link_plan())
+    e = gym.make(ENV_ID, urdf="quadrotor_3link", condition="prescribed",
+                 base=_three_link_plan())
     assert e.action_space.n == 27
-    check_env(e)
+    check_env(e.unwrapped)
 
 
 def _three_link_plan() -> BaseTrajectory:

@@ -370,7 +370,9 @@ def _stage_compare(w: _Writer, ctx: dict, opts: ReportOptions) -> None:
            f"base follows the plan exactly (the paper's assumption), *free*: the thrusts move "
            f"the base and the arm's reaction acts on it, *gusts*: wind gusts on the body. The "
            f"DP optimum is the grid rollout of the Q-learner's MDP. All URDF variants and more "
-           f"conditions: `uavarm compare {w.spec}`. Data: [compare.csv](compare.csv).\n")
+           f"conditions: `uavarm compare {w.spec}`, which also flies the deep Q-network shipped "
+           f"for each variant beside these (the optional extra `deep`: `uv sync --extra deep`; "
+           f"see Concepts, Deep RL). Data: [compare.csv](compare.csv).\n")
     header, table = _compare_rows_table(rows)
     w.text(_table(header, table))
     w.csv("compare", header, table)
