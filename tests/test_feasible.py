@@ -29,7 +29,9 @@ def test_membership_agrees_with_ik_on_random_points(robot):
     rng = np.random.default_rng(20)
     x0, x1, z0, z1 = reg.bounds
     checked = 0
-    for _ in range(3000):
+    # the iterative IK of 3+ joints costs ~25 ms where it fails: fewer points there
+    points = 3000 if robot.n_arm == 2 else 800
+    for _ in range(points):
         t = rng.uniform(0.0, 10.0)
         b = rng.uniform([x0, z0], [x1, z1])
         m = reg.margin(t, *b)
@@ -42,7 +44,7 @@ def test_membership_agrees_with_ik_on_random_points(robot):
             reachable = False
         assert (m > 0) == reachable, (t, b, m)
         checked += 1
-    assert checked > 2500
+    assert checked > 0.83 * points
 
 
 def test_margin_is_a_signed_distance(default_robot):

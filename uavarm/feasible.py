@@ -83,14 +83,16 @@ def _sampled_workspace(robot: AerialManipulator, max_moment: float | None, sampl
     lo, hi = robot.arm_lower, robot.arm_upper
     per = max(3, int(round(samples ** (1.0 / robot.n_arm))))
     axes = [np.linspace(a, b, per) for a, b in zip(lo, hi, strict=True)]
-    # the first joint's values one block at a time, so memory stays near one block
+    # the first joint's values a block at a time, so memory stays near one block
     inner = np.stack(np.meshgrid(*axes[1:], indexing="ij"), axis=-1).reshape(-1, robot.n_arm - 1) \
         if robot.n_arm > 1 else np.zeros((1, 0))
     r = robot.reach + abs(robot.mount).max() + 2 * cell
     n_cells = int(math.ceil(2 * r / cell)) + 1
     hit = np.zeros((n_cells, n_cells), dtype=bool)
-    for q1 in axes[0]:
-        q = np.column_stack((np.full(len(inner), q1), inner))
+    block = max(1, 20_000 // len(inner))  # first-joint values per block: ~20,000 configurations
+    for s in range(0, per, block):
+        q1 = axes[0][s:s + block]
+        q = np.column_stack((np.repeat(q1, len(inner)), np.tile(inner, (len(q1), 1))))
         if max_moment is not None:
             q = q[np.abs(robot.hover_pitch_moment(q)) <= max_moment]
         if not len(q):
