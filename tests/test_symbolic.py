@@ -88,6 +88,24 @@ class TwinOracle:
         for q, _, _, _ in states:
             np.testing.assert_allclose(evaluate(sym.ee, q), robot.ee_position(q), atol=EE_ATOL)
 
+    def test_the_parametric_twin_with_the_robots_numbers(self, twin):
+        """One twin per arm size, the robot's numbers an input: Pinocchio's dynamics and EE,
+        with every number a parameter and with the exact zeros held at 0."""
+        robot, _, states = twin
+        theta = PlanarArmModel.from_robot(robot).parameters()
+        assert theta.size == PlanarArmModel.parameter_count(robot.n_arm)
+        for zeros in (None, tuple(bool(v == 0.0) for v in theta)):
+            sym = SymbolicDynamics.from_model(n_arm=robot.n_arm, zeros=zeros)
+            assert sym.parametric
+            for q, v, a, tau in states[:3]:
+                np.testing.assert_allclose(evaluate(sym.forward, q, v, tau, theta),
+                                           robot.forward_dynamics(q, v, tau), atol=ATOL)
+                np.testing.assert_allclose(
+                    evaluate(sym.arm_forward, q, v, a[:N_BASE], tau[N_BASE:], theta),
+                    robot.arm_forward_dynamics(q, v, a[:N_BASE], tau[N_BASE:]), atol=ATOL)
+                np.testing.assert_allclose(evaluate(sym.ee, q, theta), robot.ee_position(q),
+                                           atol=EE_ATOL)
+
 
 class Shipped(TwinOracle):
     """A variant of ``urdf/`` by name."""

@@ -33,6 +33,9 @@ if TYPE_CHECKING:
     from uavarm.model import AerialManipulator
 
 
+_PER_BODY = 8  # numbers per body in PlanarArmModel.parameters
+
+
 @dataclass(frozen=True)
 class PlanarBody:
     """A moving body of the planar chain, in its joint's frame (x, z) [m]."""
@@ -102,6 +105,44 @@ class PlanarArmModel:
             links, ee_offset = cls._world_aligned(robot, data)
         return cls(base, tuple(links), ee_offset, float(-m.gravity.linear[2]))
 
+    def parameters(self) -> NDArray[np.float64]:
+        """The model's numbers as one vector, the layout :meth:`symbolic` reads: per body
+        (the body first, then each link) offset x, z [m], angle [rad], axis sign, mass [kg],
+        centre of mass x, z [m], inertia about y [kg m^2]; then the EE offset x, z [m] and
+        gravity [m/s^2]."""
+        out: list[float] = []
+        for b in (self.body, *self.links):
+            out += [*b.offset, b.angle, b.axis_sign, b.mass, *b.com, b.inertia_yy]
+        return np.array([*out, *self.ee_offset, self.gravity], dtype=float)
+
+    @staticmethod
+    def parameter_count(n_arm: int) -> int:
+        """Length of :meth:`parameters` for an arm of ``n_arm`` joints."""
+        return _PER_BODY * (n_arm + 1) + 3
+
+    @classmethod
+    def symbolic(cls, theta: ca.SX, zeros: tuple[bool, ...] | None = None) -> PlanarArmModel:
+        """A model whose numbers are the entries of the symbol ``theta`` (the layout of
+        :meth:`parameters`), so that one set of CasADi functions serves every arm of that
+        number of joints (:meth:`SymbolicDynamics.from_model` with ``theta``). The entries
+        flagged in ``zeros`` are the constant 0 instead (their ``theta`` entries are unused):
+        the expressions then leave out the terms they cancel."""
+        count = theta.shape[0]
+        n = (count - 3) // _PER_BODY - 1
+        if n < 1 or cls.parameter_count(n) != count:
+            raise ModelError(f"a symbolic planar model needs {_PER_BODY} (n + 1) + 3 entries, "
+                             f"got {count}")
+        if zeros is not None and len(zeros) != count:
+            raise ModelError(f"the zero pattern needs {count} flags, got {len(zeros)}")
+        theta = ca.vertcat(*[0.0 if zeros is not None and zeros[i] else theta[i]
+                             for i in range(count)])
+        bodies = []
+        for i in range(n + 1):
+            e = [theta[_PER_BODY * i + j] for j in range(_PER_BODY)]
+            bodies.append(PlanarBody((e[0], e[1]), e[2], e[3], e[4], (e[5], e[6]), e[7]))
+        k = _PER_BODY * (n + 1)
+        return cls(bodies[0], tuple(bodies[1:]), (theta[k], theta[k + 1]), theta[k + 2])
+
     @staticmethod
     def _world_aligned(robot: AerialManipulator, data: pin.Data
                        ) -> tuple[list[PlanarBody], tuple[float, float]]:
@@ -125,6 +166,11 @@ class PlanarArmModel:
         return links, (float(ee[0]), float(ee[2]))
 
 
+def _vec(pair):
+    """A planar vector from two numbers or two symbols."""
+    return ca.vertcat(*pair)
+
+
 def _rot(theta, v):
     c, s = ca.cos(theta), ca.sin(theta)
     return ca.vertcat(c * v[0] + s * v[1], -s * v[0] + c * v[1])
@@ -144,12 +190,12 @@ def _rnea(pm: PlanarArmModel, q, v, a, gravity: float):
     """Planar recursive Newton-Euler: generalised forces (3 + n) for the motion (q, v, a)."""
     n = len(pm.links)
     b = pm.body
-    p = ca.vertcat(q[0], q[1]) + ca.DM(b.offset)
+    p = ca.vertcat(q[0], q[1]) + _vec(b.offset)
     ang, w, al = q[2] + b.angle, v[2], a[2]
     acc = ca.vertcat(a[0], a[1])
     frames = [(p, ang, w, al, acc, b)]
     for i, link in enumerate(pm.links):
-        r = _rot(ang, ca.DM(link.offset))
+        r = _rot(ang, _vec(link.offset))
         p = p + r
         acc = acc + al * _perp(r) - w * w * r
         ang = ang + link.angle + link.axis_sign * q[N_BASE + i]
@@ -161,7 +207,7 @@ def _rnea(pm: PlanarArmModel, q, v, a, gravity: float):
     tau = [None] * (N_BASE + n)
     for i in range(n, -1, -1):
         p, ang, w, al, acc, body = frames[i]
-        rc = _rot(ang, ca.DM(body.com))
+        rc = _rot(ang, _vec(body.com))
         f_body = body.mass * (acc + al * _perp(rc) - w * w * rc + g)
         moment = body.inertia_yy * al + _moment(rc, f_body) + moment
         if p_child is not None:
@@ -185,6 +231,9 @@ class SymbolicDynamics:
     * ``arm_forward(q, v, a_base, tau_arm) -> qdd_arm`` (n,): the arm with the base prescribed
     * ``forward(q, v, tau) -> a`` (nv,): the free body
     * ``inverse(q, v, a) -> tau`` (nv,): the generalised forces of a motion (RNEA)
+
+    Built with ``theta`` (:meth:`from_model`), every function takes the model's numbers
+    (:meth:`PlanarArmModel.parameters`) as one more, last, input ``theta``.
     """
 
     mass_matrix: ca.Function
@@ -195,24 +244,37 @@ class SymbolicDynamics:
     forward: ca.Function
     inverse: ca.Function
     n_arm: int
+    parametric: bool = False  # the functions take theta (the model's numbers) last
 
     @classmethod
-    def from_model(cls, pm: PlanarArmModel) -> SymbolicDynamics:
-        """Compose the expressions (SX) from the planar parameters."""
+    def from_model(cls, pm: PlanarArmModel | None = None, *, n_arm: int | None = None,
+                   zeros: tuple[bool, ...] | None = None) -> SymbolicDynamics:
+        """Compose the expressions (SX) from the planar parameters ``pm``; or, with ``n_arm``
+        and no ``pm``, from a symbolic model of that many joints whose numbers are the extra
+        input ``theta`` of every function, those flagged in ``zeros`` held at 0
+        (:meth:`PlanarArmModel.symbolic`)."""
+        theta = None
+        if pm is None:
+            if n_arm is None:
+                raise ModelError("a symbolic twin needs a planar model or a number of joints")
+            theta = ca.SX.sym("theta", PlanarArmModel.parameter_count(n_arm))
+            pm = PlanarArmModel.symbolic(theta, zeros)
+        extra = [] if theta is None else [theta]
+        names = [] if theta is None else ["theta"]
         n = len(pm.links)
         nv = N_BASE + n
         q = ca.SX.sym("q", nv)
         v = ca.SX.sym("v", nv)
         # the body frame
         b = pm.body
-        pos = ca.vertcat(q[0], q[1]) + ca.DM(b.offset)
+        pos = ca.vertcat(q[0], q[1]) + _vec(b.offset)
         ang = q[2] + b.angle
         bodies = [(pos, ang, b)]
         for i, link in enumerate(pm.links):
-            pos = pos + _rot(ang, ca.DM(link.offset))
+            pos = pos + _rot(ang, _vec(link.offset))
             ang = ang + link.angle + link.axis_sign * q[N_BASE + i]
             bodies.append((pos, ang, link))
-        ee = pos + _rot(ang, ca.DM(pm.ee_offset))
+        ee = pos + _rot(ang, _vec(pm.ee_offset))
         a = ca.SX.sym("a", nv)
         zero = ca.SX.zeros(nv)
         M = ca.jacobian(_rnea(pm, q, zero, a, 0.0), a)  # RNEA is linear in a: exact
@@ -224,18 +286,21 @@ class SymbolicDynamics:
         rhs = tau_arm - _rnea(pm, q, v, a_full, pm.gravity)[N_BASE:]
         qdd_arm = ca.solve(M[N_BASE:, N_BASE:], rhs)
         tau = ca.SX.sym("tau", nv)
+        def fn(name, ins, outs, in_names, out_names):
+            return ca.Function(name, [*ins, *extra], outs, [*in_names, *names], out_names)
+
         return cls(
-            mass_matrix=ca.Function("mass_matrix", [q], [M], ["q"], ["M"]),
-            bias=ca.Function("bias", [q, v], [h], ["q", "v"], ["h"]),
-            gravity=ca.Function("gravity", [q], [g], ["q"], ["g"]),
-            ee=ca.Function("ee", [q], [ee], ["q"], ["p"]),
-            arm_forward=ca.Function("arm_forward", [q, v, a_base, tau_arm], [qdd_arm],
-                                    ["q", "v", "a_base", "tau_arm"], ["qdd_arm"]),
-            forward=ca.Function("forward", [q, v, tau], [ca.solve(M, tau - h)],
-                                ["q", "v", "tau"], ["a"]),
-            inverse=ca.Function("inverse", [q, v, a], [_rnea(pm, q, v, a, pm.gravity)],
-                                ["q", "v", "a"], ["tau"]),
+            mass_matrix=fn("mass_matrix", [q], [M], ["q"], ["M"]),
+            bias=fn("bias", [q, v], [h], ["q", "v"], ["h"]),
+            gravity=fn("gravity", [q], [g], ["q"], ["g"]),
+            ee=fn("ee", [q], [ee], ["q"], ["p"]),
+            arm_forward=fn("arm_forward", [q, v, a_base, tau_arm], [qdd_arm],
+                           ["q", "v", "a_base", "tau_arm"], ["qdd_arm"]),
+            forward=fn("forward", [q, v, tau], [ca.solve(M, tau - h)], ["q", "v", "tau"], ["a"]),
+            inverse=fn("inverse", [q, v, a], [_rnea(pm, q, v, a, pm.gravity)],
+                       ["q", "v", "a"], ["tau"]),
             n_arm=n,
+            parametric=theta is not None,
         )
 
     @classmethod
