@@ -1,17 +1,38 @@
-"""The arm MPC against a straightforward CasADi Opti + IPOPT formulation of the same problem,
-on the 2-joint default variant and the 3-joint variant in one run.
+"""The arm MPC against a straightforward CasADi Opti + IPOPT formulation of the same problem:
+cases where the limits bind, the real-time iteration beside the converged mode, the cost of one
+compiled solver per arm size, and the 2-joint default variant beside the 3-joint one, in one run.
 
-All run the same closed loop: the arm on a prescribed base flying under the default scenario's
-ridge target, simulated on the full Pinocchio model at 1 kHz (``uavarm.sim``), for
-``--seconds`` of the target. Ours runs compiled (C code generation, when a compiler exists) and
-on CasADi's SX virtual machine (``codegen="off"``), in the forward and the inverse formulation,
-and once more compiled on the free base (the thrusts move it; the MPC predicts it from the told
-state). The reference solves the same problem (same settings, same robot) from a cold start
-with IPOPT on MX. Printed as JSON, per robot: per-step wall time (median and p95, Python
-included), the process's CPU time per step (steadier than the wall time when other processes
-share the machine), time inside the solver, iterations, the tracking RMSE, and the speed-up
-over that robot's reference measured in this run; then the ratios of the 3-joint figures to
-the 2-joint ones (this machine's speed varies between runs: compare within one run).
+All run the same closed loop, simulated on the full Pinocchio model at 1 kHz (``uavarm.sim``),
+for ``--seconds``. The reference solves the same problem (same settings, same robot) from a
+cold start with IPOPT on MX, in the same run.
+
+``cases``: each case runs today's converged mode (per-variant library), the converged mode with
+one library per arm size (the default), the real-time iteration (``mode="rti"``) and the
+reference:
+
+* ``default``: the default variant under the default scenario's ridge, on a prescribed base;
+* ``heavy arm x2``: the arm's masses and inertias doubled, on a fast swing of the target from
+  above the shoulder to 90 degrees either side (a quarter of the swing every second): the
+  torque limits bind;
+* ``swing to the shoulder limit``: the nominal arm on that swing, which the shoulder cannot
+  follow within its 1.4 rad limit: the joint limit binds;
+* ``free base, pose filter``: the swing on the free base, the arm controller told the pose
+  filter's estimate (noisy position and attitude measurements).
+
+Per run: the share of steps whose plan holds a bound active (any, torque, joint: a torque within
+1e-3 N m of its limit, a joint within 1 mrad of its limit, anywhere in the plan), per-step wall
+time (median, p95; Python included), the process's CPU time per step, iterations, fallbacks,
+the tracking RMSE, the RMSE of the EE path against the reference's EE path, and the ratios of
+the median step to the reference's and to today's converged step, both measured in this run.
+
+``interleaved``: the step-time ratios of the variants that differ only in speed, measured on
+the same inputs one step after the other (each variant keeps its own warm start), so that a
+change of the machine's load touches them alike: the per-arm-size library against today's
+per-variant one (the cost of one compiled solver for every variant) and the RTI against
+today's converged step.
+
+``robots``: the earlier runs (forward and inverse formulation, compiled and on the SX virtual
+machine, free base) on the 2- and the 3-joint variant, and the ratios of their figures.
 
     uv run python benchmarks/mpc.py [--seconds 3] [--robots quadrotor_2link quadrotor_3link]
 """
@@ -20,16 +41,24 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import time
 
 import numpy as np
 
 from planners.trajectory import BaseTrajectory, VehicleLimits
+from uavarm import targets
 from uavarm.control.mpc import MpcArm, MpcSettings, reference_opti_ipopt
+from uavarm.disturbance import Disturbance, scale_arm_mass
 from uavarm.metrics import rmse
 from uavarm.robots import load_robot
 from uavarm.scenario import load_scenario
 from uavarm.sim import SimSettings, simulate
+
+LIMITS = VehicleLimits(2.0, 30.0, 0.6, 2.0)
+HOVER = (1.2, 1.8)  # [m] the base of the swing cases
+SWING_DEG = 90.0  # [deg] how far the swing takes the target from above the shoulder
+SWING_S = 4.0  # [s] the whole swing: up, one side, up, the other side, up
 
 
 class _Reference:
@@ -49,6 +78,21 @@ class _Reference:
         return tau
 
 
+class _Recorder:
+    """An arm controller that records the inputs of every step (for the interleaved replay)."""
+
+    def __init__(self, inner):
+        self.inner, self.name, self.inputs = inner, inner.name, []
+        self.initial_arm = inner.initial_arm
+
+    def reset(self):
+        self.inner.reset()
+
+    def step(self, t, q_arm, v_arm, base):
+        self.inputs.append((t, np.array(q_arm), np.array(v_arm), np.array(base)))
+        return self.inner.step(t, q_arm, v_arm, base)
+
+
 RUNS = (  # name, settings, base mode
     ("ours forward (fatrop, compiled)", MpcSettings(), "prescribed"),
     ("ours forward (fatrop, SX VM)", MpcSettings(codegen="off"), "prescribed"),
@@ -60,31 +104,87 @@ RUNS = (  # name, settings, base mode
 )
 REFERENCE = RUNS[-1][0]
 
+TODAY = "converged, per-variant library (as before)"
+MODES = (  # name, settings (None: the reference)
+    (TODAY, MpcSettings(library="per-variant")),
+    ("converged", MpcSettings()),
+    ("rti", MpcSettings(mode="rti")),
+    ("reference Opti+IPOPT", None),
+)
+CASES = (  # name, arm mass factor, target ("ridge" | "swing"), base mode, pose filter
+    ("default", 1.0, "ridge", "prescribed", False),
+    ("heavy arm x2", 2.0, "swing", "prescribed", False),
+    ("swing to the shoulder limit", 1.0, "swing", "prescribed", False),
+    ("free base, pose filter", 1.0, "swing", "free", True),
+)
+FILTER = Disturbance(position_noise=0.01, attitude_noise=0.005, use_estimate=True)
+
+
+def ridge_task():
+    """The default scenario's target and a base 0.6 m below it."""
+    target = load_scenario().build_target()
+    tw = np.linspace(target.t[0], target.t[-1], 6)
+    base = BaseTrajectory.from_waypoints(tw, target.position_at(tw) + (0.0, -0.6), LIMITS,
+                                         check=False, v_start=target.v[0], v_end=target.v[-1])
+    return target, base
+
+
+def swing_task(robot):
+    """A target swung on a 0.8 m circle about the shoulder, from above it to SWING_DEG either
+    side and back, over a hovering base."""
+    shoulder = np.array(HOVER) + (0.0, robot.model.jointPlacements[
+        robot.arm_joint_ids[0]].translation[2])
+
+    def at(deg):
+        a = math.radians(deg)
+        return shoulder + 0.8 * np.array([math.sin(a), math.cos(a)])
+
+    target = targets.polyline([at(0), at(-SWING_DEG), at(0), at(SWING_DEG), at(0)], SWING_S,
+                              0.05)
+    tw = np.linspace(0.0, SWING_S, 6)
+    base = BaseTrajectory.from_waypoints(tw, np.tile(HOVER, (6, 1)), LIMITS, check=False)
+    return target, base
+
+
+def _start(arm, robot, target, base):
+    """The start of MpcArm (2 joints: the positive elbow; others: the IK nearest the straight
+    arm), for the reference too."""
+    b = base.at(float(target.t[0]))
+    pose = (b.x, b.z, b.pitch)
+    arm.initial_arm = robot.ik(target.p[0], base=pose, branch="positive") \
+        if robot.n_arm == 2 else robot.ik(target.p[0], base=pose)
+
+
+def _shares(counts) -> dict:
+    a = np.asarray(counts, dtype=int).reshape(-1, 2)
+    return {"active_share": float(np.mean(a.sum(axis=1) > 0)),
+            "active_torque_share": float(np.mean(a[:, 0] > 0)),
+            "active_joint_share": float(np.mean(a[:, 1] > 0))}
+
 
 def bench_run(robot, target, base, settings: MpcSettings, mode: str, reference: bool,
-              seconds: float) -> dict:
-    """One closed loop of ``seconds``: its figures (JSON-ready)."""
+              seconds: float, disturbance: Disturbance | None = None,
+              sim: SimSettings | None = None) -> tuple[dict, np.ndarray]:
+    """One closed loop of ``seconds``: its figures (JSON-ready) and the EE path."""
     began = time.perf_counter()
     arm = _Reference(robot, target, base, settings) if reference else \
         MpcArm(robot, target, base, settings)
     setup = time.perf_counter() - began
-    # the start of MpcArm (2 joints: the positive elbow; others: the IK nearest the straight
-    # arm), for the reference too
-    b = base.at(0.0)
-    pose = (b.x, b.z, b.pitch)
-    arm.initial_arm = robot.ik(target.p[0], base=pose, branch="positive") \
-        if robot.n_arm == 2 else robot.ik(target.p[0], base=pose)
-    res = simulate(robot, base, target, arm, SimSettings(base_mode=mode), duration=seconds)
+    _start(arm, robot, target, base)
+    sim = sim or SimSettings(base_mode=mode)
+    res = simulate(robot, base, target, arm, sim, disturbance, duration=seconds)
     ok = np.isfinite(res.arm_ee[:, 0])
     row = {"base_mode": mode, "setup_s": setup,
            "rmse_m": rmse(res.arm_ee[ok], res.arm_target[ok]), "completed": res.completed}
     if reference:
         wall = np.array(arm.wall[1:])
+        row.update(_shares(arm.step_fn.active))
     else:
         row["compiled"] = arm.mpc.compiled
         row["codegen"] = arm.mpc.codegen_note
         st = arm.mpc.stats
         wall = np.array(st.wall_s[1:])
+        row.update(_shares(list(zip(st.active_torque, st.active_joint, strict=True))))
         row["cpu_median_ms"] = float(np.median(st.cpu_s[1:]) * 1e3)
         row["solver_median_ms"] = float(np.median(st.solver_s[1:]) * 1e3)
         row["iterations_median"] = float(np.median(st.iterations[1:]))
@@ -92,26 +192,67 @@ def bench_run(robot, target, base, settings: MpcSettings, mode: str, reference: 
         row["fallbacks"] = len(st.fallbacks)
     row["step_median_ms"] = float(np.median(wall) * 1e3)
     row["step_p95_ms"] = float(np.percentile(wall, 95) * 1e3)
-    return row
+    return row, res.arm_ee
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seconds", type=float, default=3.0)
-    ap.add_argument("--robots", nargs="+", default=["quadrotor_2link", "quadrotor_3link"],
-                    help="variants (names or URDF paths); the ratios compare the first two")
-    args = ap.parse_args()
-    sc = load_scenario()
-    target = sc.build_target()
-    tw = np.linspace(target.t[0], target.t[-1], 6)
-    base = BaseTrajectory.from_waypoints(tw, target.position_at(tw) + (0.0, -0.6),
-                                         VehicleLimits(2.0, 30.0, 0.6, 2.0), check=False,
-                                         v_start=target.v[0], v_end=target.v[-1])
-    d = MpcSettings()
-    out = {"seconds": args.seconds, "horizon": d.horizon, "dt_s": d.dt,
-           "integrator": d.integrator, "tol": d.tol, "w_dtau": d.w_dtau, "w_v": d.w_v,
-           "w_v_redundant": d.w_v_redundant, "robots": {}}
-    robots = {spec: load_robot(spec) for spec in args.robots}
+def run_cases(seconds: float) -> dict:
+    """Every case in every mode (module docstring)."""
+    nominal = load_robot("quadrotor_2link")
+    out = {}
+    for case, factor, kind, mode, pose_filter in CASES:
+        robot = scale_arm_mass(nominal, factor)
+        target, base = ridge_task() if kind == "ridge" else swing_task(robot)
+        # the swing leaves the arm's limited reach: the run goes on past the reach and
+        # joint-limit events (the plant may cross a limit between knots; see the report)
+        sim = SimSettings(base_mode=mode, reach_tolerance=math.inf, joint_tolerance=math.inf)
+        runs, paths = {}, {}
+        for name, settings in MODES:
+            runs[name], paths[name] = bench_run(robot, target, base, settings or MpcSettings(),
+                                                mode, settings is None, seconds,
+                                                FILTER if pose_filter else None, sim)
+        ref_name = MODES[-1][0]
+        for name, row in runs.items():
+            m = min(len(paths[name]), len(paths[ref_name]))
+            a, b = paths[name][:m], paths[ref_name][:m]
+            ok = np.isfinite(a[:, 0]) & np.isfinite(b[:, 0])
+            row["rmse_vs_reference_m"] = rmse(a[ok], b[ok])
+            row["step_vs_reference"] = row["step_median_ms"] / runs[ref_name]["step_median_ms"]
+            row["step_vs_today_converged"] = row["step_median_ms"] / runs[TODAY]["step_median_ms"]
+            row["rmse_vs_converged"] = row["rmse_m"] / runs["converged"]["rmse_m"]
+        out[case] = {"arm_mass_factor": factor, "target": kind, "base_mode": mode,
+                     "pose_filter": pose_filter, "runs": runs}
+    return out
+
+
+def interleaved(seconds: float) -> dict:
+    """Step times of today's converged mode, the per-arm-size library and the RTI on the same
+    inputs (those of today's closed loop on the default case), one step after the other."""
+    robot = load_robot("quadrotor_2link")
+    target, base = ridge_task()
+    variants = {name: s for name, s in MODES if s is not None}
+    rec = _Recorder(MpcArm(robot, target, base, variants[TODAY]))
+    simulate(robot, base, target, rec, SimSettings(base_mode="prescribed"), duration=seconds)
+    arms = {name: MpcArm(robot, target, base, s) for name, s in variants.items()}
+    names = list(arms)
+    for k, (t, q, v, b) in enumerate(rec.inputs):
+        for name in names[k % len(names):] + names[:k % len(names)]:  # rotate the order
+            arms[name].step(t, q, v, b)
+    wall = {name: np.array(a.mpc.stats.wall_s[1:]) for name, a in arms.items()}
+    cpu = {name: np.array(a.mpc.stats.cpu_s[1:]) for name, a in arms.items()}
+    out = {"steps": len(rec.inputs), "medians_ms": {n: float(np.median(w) * 1e3)
+                                                     for n, w in wall.items()}}
+    for name in names[1:]:
+        out[f"{name} / today's converged"] = {
+            "median_of_step_ratios_wall": float(np.median(wall[name] / wall[TODAY])),
+            "ratio_of_medians_wall": float(np.median(wall[name]) / np.median(wall[TODAY])),
+            "ratio_of_medians_cpu": float(np.median(cpu[name]) / np.median(cpu[TODAY]))}
+    return out
+
+
+def run_robots(specs: list[str], seconds: float) -> dict:
+    target, base = ridge_task()
+    out: dict = {"robots": {}}
+    robots = {spec: load_robot(spec) for spec in specs}
     for spec, robot in robots.items():
         out["robots"][spec] = {"n_arm": robot.n_arm, "runs": {}}
     # each run on every robot in turn, so that a change of the machine's load between runs
@@ -119,21 +260,38 @@ def main() -> None:
     for name, settings, mode in RUNS:
         for spec, robot in robots.items():
             out["robots"][spec]["runs"][name] = bench_run(
-                robot, target, base, settings, mode, name == REFERENCE, args.seconds)
+                robot, target, base, settings, mode, name == REFERENCE, seconds)[0]
     for spec in robots:  # the speed-up over the robot's own reference
         runs = out["robots"][spec]["runs"]
         ref = runs[REFERENCE]["step_median_ms"]
         for row in runs.values():
             row["speedup_vs_reference"] = ref / row["step_median_ms"]
-    if len(args.robots) >= 2:  # the second robot's figures over the first's, same run
-        a, b = (out["robots"][r]["runs"] for r in args.robots[:2])
+    if len(specs) >= 2:  # the second robot's figures over the first's, same run
+        a, b = (out["robots"][r]["runs"] for r in specs[:2])
         out["ratios"] = {
-            "robots": f"{args.robots[1]} / {args.robots[0]}",
+            "robots": f"{specs[1]} / {specs[0]}",
             **{name: {"step_median": b[name]["step_median_ms"] / a[name]["step_median_ms"],
                       **({"cpu_median": b[name]["cpu_median_ms"] / a[name]["cpu_median_ms"]}
                          if "cpu_median_ms" in a[name] else {}),
                       "rmse": b[name]["rmse_m"] / a[name]["rmse_m"]}
                for name in a}}
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=3.0)
+    ap.add_argument("--robots", nargs="*", default=["quadrotor_2link", "quadrotor_3link"],
+                    help="variants (names or URDF paths) of the earlier runs; the ratios "
+                         "compare the first two; none: skip them")
+    args = ap.parse_args()
+    d = MpcSettings()
+    out = {"seconds": args.seconds, "horizon": d.horizon, "dt_s": d.dt,
+           "integrator": d.integrator, "tol": d.tol, "w_dtau": d.w_dtau, "w_v": d.w_v,
+           "w_v_redundant": d.w_v_redundant, "qp_solver": d.qp_solver,
+           "cases": run_cases(args.seconds), "interleaved": interleaved(args.seconds)}
+    if args.robots:
+        out.update(run_robots(args.robots, args.seconds))
     print(json.dumps(out, indent=2))
 
 

@@ -5,6 +5,7 @@ and ``uavarm track --controller mpc``."""
 from __future__ import annotations
 
 import json
+import os
 from dataclasses import replace
 
 import numpy as np
@@ -13,7 +14,7 @@ import pytest
 from planners.trajectory import BaseTrajectory, VehicleLimits
 from uavarm import targets
 from uavarm.cli import main
-from uavarm.control.mpc import ArmMpc, MpcArm, MpcError, MpcSettings, c_compiler
+from uavarm.control.mpc import ArmMpc, MpcArm, MpcError, MpcSettings, c_compiler, prune_cache
 from uavarm.experiments import COMPARE_CONDITIONS, compare_controllers
 from uavarm.metrics import rmse
 from uavarm.model import AerialManipulator
@@ -202,14 +203,13 @@ def test_gauss_newton_hessian_reaches_the_exact_hessians_solution(default_robot,
 
 
 @pytest.mark.skipif(c_compiler() is None, reason="no C compiler")
-def test_compiled_solver_equals_the_uncompiled_and_is_cached(default_robot, tmp_path,
-                                                            monkeypatch):
-    monkeypatch.setenv("UAVARM_CACHE", str(tmp_path))
+def test_compiled_solver_equals_the_uncompiled_and_is_cached(default_robot, tmp_path):
     base = _base(TARGET)
     b = base.at(0.0)
     q0 = default_robot.ik(TARGET.p[0], base=(b.x, b.z, b.pitch), branch="positive")
+    # a short compile, in a cache passed explicitly
+    small = MpcSettings(horizon=3, integrator="midpoint", cache=str(tmp_path))
     out, iterations = {}, {}
-    small = MpcSettings(horizon=3, integrator="midpoint")  # a short compile
     for mode in ("on", "off"):
         mpc = ArmMpc(default_robot, TARGET, base, replace(small, codegen=mode))
         assert mpc.compiled == (mode == "on"), mpc.codegen_note
@@ -218,10 +218,18 @@ def test_compiled_solver_equals_the_uncompiled_and_is_cached(default_robot, tmp_
     np.testing.assert_allclose(out["on"], out["off"], atol=1e-7)
     # the same iterations: the library carries the Gauss-Newton Hessian, not the exact one
     assert iterations["on"] == iterations["off"]
-    again = ArmMpc(default_robot, TARGET, base, replace(small, codegen="on"))
-    assert again.compiled and again.codegen_note.startswith("loaded")
+    # one library per arm size: the heavy variant loads it and solves as its own per-variant
+    # problem does uncompiled
+    heavy = load_robot("quadrotor_2link_heavy")
+    again = ArmMpc(heavy, TARGET, base, replace(small, codegen="on"))
+    assert again.compiled and again.codegen_note.startswith("loaded"), again.codegen_note
+    own = ArmMpc(heavy, TARGET, base, replace(small, codegen="off", library="per-variant"))
+    np.testing.assert_allclose([again.step(k * 0.05, q0 + 0.01 * k, np.zeros(2))
+                                for k in range(3)],
+                               [own.step(k * 0.05, q0 + 0.01 * k, np.zeros(2))
+                                for k in range(3)], atol=1e-7)
     assert len(list((tmp_path / "mpc").glob("*.so"))) == 1
-    # another robot compiles its own library, named after it, and it solves as uncompiled
+    # another arm size compiles its own library, and it solves as uncompiled
     robot3 = load_robot("quadrotor_3link")
     q3 = robot3.ik(TARGET.p[0], base=(b.x, b.z, b.pitch))
     out3 = {}
@@ -233,8 +241,45 @@ def test_compiled_solver_equals_the_uncompiled_and_is_cached(default_robot, tmp_
     np.testing.assert_allclose(out3["on"], out3["off"], atol=1e-7)
     names = sorted(p.name for p in (tmp_path / "mpc").glob("*.so"))
     assert len(names) == 2
-    assert names[0].startswith("arm_mpc_quadrotor_2link_2j_")
-    assert names[1].startswith("arm_mpc_quadrotor_3link_3j_")
+    assert names[0].startswith("arm_mpc_2j_") and names[1].startswith("arm_mpc_3j_")
+    # per variant: a library named after the robot; the cache keeps the 2 most recently used
+    ArmMpc(default_robot, TARGET, base, replace(small, codegen="on"))  # used: kept
+    pv = ArmMpc(default_robot, TARGET, base, replace(small, codegen="on", library="per-variant",
+                                                     cache_keep=2))
+    assert pv.compiled, pv.codegen_note
+    names = sorted(p.name for p in (tmp_path / "mpc").glob("*.so"))
+    assert len(names) == 2
+    assert names[0].startswith("arm_mpc_2j_")
+    assert names[1].startswith("arm_mpc_quadrotor_2link_2j_")
+
+
+def test_prune_cache_keeps_the_most_recently_used(tmp_path):
+    for i, name in enumerate(("a", "b", "c", "d")):
+        lib = tmp_path / f"arm_mpc_{name}.so"
+        lib.write_bytes(b"")
+        os.utime(lib, ns=(10**9 * (i + 1), 10**9 * (i + 1)))
+    os.utime(tmp_path / "arm_mpc_a.so", ns=(10**10, 10**10))  # a used last
+    (tmp_path / "other.so").write_bytes(b"")  # not ours: left alone
+    gone = prune_cache(tmp_path, 2)
+    assert sorted(p.name for p in gone) == ["arm_mpc_b.so", "arm_mpc_c.so"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["arm_mpc_a.so", "arm_mpc_d.so",
+                                                          "other.so"]
+
+
+@pytest.mark.parametrize("variant", ["quadrotor_2link", "quadrotor_2link_below"])
+def test_the_per_arm_size_problem_equals_the_per_variant_one(variant):
+    """The arm's numbers as parameters give the same plans as the same numbers as constants
+    (the arm above and below the body: other signs and offsets, one problem)."""
+    robot = load_robot(variant)
+    base = _base(TARGET, (0.0, -0.6) if variant == "quadrotor_2link" else (0.0, 0.6))
+    b = base.at(0.0)
+    q0 = robot.ik(TARGET.p[0], base=(b.x, b.z, b.pitch))
+    plans = {}
+    for library in ("per-arm-size", "per-variant"):
+        mpc = ArmMpc(robot, TARGET, base, replace(OFF, horizon=8, library=library))
+        plans[library] = [mpc.step(k * 0.05, q0 + 0.01 * k, np.zeros(2)) for k in range(3)]
+        assert not mpc.stats.fallbacks
+    np.testing.assert_allclose(plans["per-arm-size"], plans["per-variant"], atol=1e-7)
 
 
 SHORT = """name = "short"

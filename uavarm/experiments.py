@@ -105,7 +105,8 @@ def build_arm_controller(name: str, robot: AerialManipulator, target: Target,
 
         sim = scenario.simulation
         settings = MpcSettings(horizon=scenario.mpc.horizon, dt=float(target.dt),
-                               base_position_hz=sim.position_hz, base_pitch_hz=sim.attitude_hz)
+                               base_position_hz=sim.position_hz, base_pitch_hz=sim.attitude_hz,
+                               mode=scenario.mpc.mode, library=scenario.mpc.library)
         return MpcArm(robot, target, base, settings, branch=scenario.region.elbow), None
     if name == "rl":
         ctl, report = train_rl_controller(robot, target, base, scenario.learning, seed,

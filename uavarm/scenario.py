@@ -175,6 +175,14 @@ SCHEMA: dict[str, dict[str, Key]] = {
     "mpc": {
         "horizon": Key("int", 20, "MPC horizon in control periods", minimum=1,
                        maximum=L.MAX_MPC_HORIZON),
+        "mode": Key("str", "converged", "converged: each control step iterates to the "
+                    "tolerance | rti: the real-time iteration, one Gauss-Newton SQP step "
+                    "(one QP) per control step from the plan the last step left",
+                    choices=("converged", "rti")),
+        "library": Key("str", "per-arm-size", "compiled solver: per-arm-size, one library "
+                       "for every robot with that many arm joints (the arm's numbers are "
+                       "parameters of the problem) | per-variant, one per robot (its numbers "
+                       "constants; a faster step)", choices=("per-arm-size", "per-variant")),
     },
     "disturbance": {
         "arm_mass_scale": Key("float", 1.0, "multiplies the arm links' masses", minimum=1e-3,
@@ -315,9 +323,11 @@ class LearningSpec:
 
 @dataclass(frozen=True)
 class MpcSpec:
-    """The ``[mpc]`` section."""
+    """The ``[mpc]`` section (defaults: :data:`SCHEMA`)."""
 
     horizon: int
+    mode: str = "converged"
+    library: str = "per-arm-size"
 
 
 @dataclass(frozen=True)

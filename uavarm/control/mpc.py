@@ -120,6 +120,13 @@ INTEGRATORS = ("rk4", "midpoint")
 BASE_PREDICTIONS = ("deviation", "plan")
 CODEGEN = ("auto", "on", "off")
 HESSIANS = ("gauss-newton", "exact")
+MODES = ("converged", "rti")
+# the RTI's QP (CasADi conic plugins; Fatrop's conic refused our stage structure, CasADi
+# 3.8.2, and HPIPM needs it stated by hand)
+QP_SOLVERS = ("qrqp", "osqp")
+LIBRARIES = ("per-arm-size", "per-variant")
+ACTIVE_TORQUE = 1e-3  # [N m] a torque this close to its limit counts as an active bound
+ACTIVE_JOINT = 1e-3  # [rad] a joint angle this close to its limit counts as an active bound
 _CFLAGS = ("-O2", "-fPIC", "-shared")
 
 
@@ -167,6 +174,20 @@ class MpcSettings:
     # gauss-newton: the cost's residual Jacobians only (no second derivatives of the residuals
     # or the dynamics) | exact: the Hessian of the Lagrangian
     hessian: str = "gauss-newton"
+    # converged: each step iterates to tol | rti: the real-time iteration, one Gauss-Newton
+    # SQP step per control step (a QP of the problem linearised at the shifted last plan,
+    # solved by qp_solver), from the plan the last step left
+    mode: str = "converged"
+    # the RTI's QP solver: qrqp (CasADi's active-set QP on sparse QR) | osqp (ADMM)
+    qp_solver: str = "qrqp"
+    # per-arm-size: the arm's numbers (masses, inertias, offsets, gravity) are parameters of
+    # the NLP, so one compiled library serves every robot with that many joints |
+    # per-variant: they are constants of the NLP, one library per robot
+    library: str = "per-arm-size"
+    # directory of the compiled libraries; None: $UAVARM_CACHE or ~/.cache/uavarm, read when
+    # the MPC is built (a study passes its own)
+    cache: str | None = None
+    cache_keep: int = 8  # libraries kept in the cache, the most recently used
 
     def __post_init__(self) -> None:
         if not (isinstance(self.horizon, int) and self.horizon >= 1):
@@ -182,10 +203,15 @@ class MpcSettings:
             raise MpcError(f"mpc: max_iter must be an integer >= 1, got {self.max_iter!r}")
         if not (isinstance(self.tol, int | float) and math.isfinite(self.tol) and self.tol > 0):
             raise MpcError(f"mpc: tol must be > 0, got {self.tol!r}")
+        if not (isinstance(self.cache_keep, int) and self.cache_keep >= 1):
+            raise MpcError(f"mpc: cache_keep must be an integer >= 1, got {self.cache_keep!r}")
+        if self.cache is not None and not (isinstance(self.cache, str) and self.cache):
+            raise MpcError(f"mpc: cache must be a directory name, got {self.cache!r}")
         for name, choices in (("solver", SOLVERS), ("formulation", FORMULATIONS),
                               ("integrator", INTEGRATORS),
                               ("base_prediction", BASE_PREDICTIONS), ("codegen", CODEGEN),
-                              ("hessian", HESSIANS)):
+                              ("hessian", HESSIANS), ("mode", MODES), ("qp_solver", QP_SOLVERS),
+                              ("library", LIBRARIES)):
             if getattr(self, name) not in choices:
                 raise MpcError(f"mpc: {name} must be one of {', '.join(choices)}, "
                                f"got {getattr(self, name)!r}")
@@ -202,6 +228,10 @@ class MpcStats:
     # [s] inside the NLP solver (Fatrop's own total; IPOPT: the time in the NLP's functions)
     solver_s: list[float] = field(default_factory=list)
     iterations: list[int] = field(default_factory=list)
+    # bounds the step's plan holds active: torques within ACTIVE_TORQUE of their limit (knots
+    # 0 to N - 1), joint angles within ACTIVE_JOINT of theirs (knots 1 to N)
+    active_torque: list[int] = field(default_factory=list)
+    active_joint: list[int] = field(default_factory=list)
     status: list[str] = field(default_factory=list)
     fallbacks: list[float] = field(default_factory=list)  # [s] times a fallback was used
     events: list[str] = field(default_factory=list)  # one line per fallback
@@ -209,15 +239,17 @@ class MpcStats:
 
 def _integrator(sym: SymbolicDynamics, n: int, dt: float, method: str) -> ca.Function:
     """One step of the arm with the torque held and the base prescribed at the start, middle
-    and end: ``F(x (2n), tau (n), b (27)) -> x_next``."""
+    and end: ``F(x (2n), tau (n), b (27)) -> x_next``; of a parametric twin,
+    ``F(x, tau, b, theta)``."""
     x = ca.SX.sym("x", 2 * n)
     u = ca.SX.sym("u", n)
     b = ca.SX.sym("b", 3 * 3 * N_BASE)  # base (q, v, a) at start, mid, end
+    th = [ca.SX.sym("theta", sym.arm_forward.size1_in(4))] if sym.parametric else []
 
     def f(xx, bb):
         q = ca.vertcat(bb[0:3], xx[:n])
         v = ca.vertcat(bb[3:6], xx[n:])
-        return ca.vertcat(xx[n:], sym.arm_forward(q, v, bb[6:9], u))
+        return ca.vertcat(xx[n:], sym.arm_forward(q, v, bb[6:9], u, *th))
 
     b0, b1, b2 = b[0:9], b[9:18], b[18:27]
     k1 = f(x, b0)
@@ -228,7 +260,7 @@ def _integrator(sym: SymbolicDynamics, n: int, dt: float, method: str) -> ca.Fun
         k3 = f(x + dt / 2 * k2, b1)
         k4 = f(x + dt * k3, b2)
         x_next = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    return ca.Function("arm_step", [x, u, b], [x_next])
+    return ca.Function("arm_step", [x, u, b, *th], [x_next])
 
 
 def _transcribe(opti: ca.Opti, X: list, U: list, robot: AerialManipulator,
@@ -237,12 +269,15 @@ def _transcribe(opti: ca.Opti, X: list, U: list, robot: AerialManipulator,
 
     Returns the parameters (x0, base samples, targets), the torque expression per stage and
     the cost's terms as (weight, residual) pairs: the cost is the sum of weight * |residual|^2.
+    With a parametric twin (``sym.parametric``) the model's numbers are a fourth parameter,
+    declared after the targets.
     """
     n, N = robot.n_arm, s.horizon
     rate = s.w_dtau > 0
     x0 = opti.parameter(3 * n if rate else 2 * n)
     B = opti.parameter(9, 2 * N + 1)  # base (q, v, a) at the knots and half steps
     P = opti.parameter(2, N + 1)  # EE targets at the knots
+    th = [opti.parameter(sym.ee.size1_in(1))] if sym.parametric else []
     lo, hi = robot.arm_lower, robot.arm_upper
     eff = robot.arm_effort_limit
     F = _integrator(sym, n, s.dt, s.integrator) if s.formulation == "forward" else None
@@ -253,11 +288,11 @@ def _transcribe(opti: ca.Opti, X: list, U: list, robot: AerialManipulator,
         q, v = X[k][:n], X[k][n:2 * n]
         if F is None:  # U[k]: arm accelerations, held over the period; torque by RNEA
             tau = sym.inverse(ca.vertcat(B[0:3, 2 * k], q), ca.vertcat(B[3:6, 2 * k], v),
-                              ca.vertcat(B[6:9, 2 * k], U[k]))[N_BASE:]
+                              ca.vertcat(B[6:9, 2 * k], U[k]), *th)[N_BASE:]
             x_next = ca.vertcat(q + s.dt * v + 0.5 * s.dt**2 * U[k], v + s.dt * U[k])
         else:  # U[k]: torques, held over the period
             b = ca.vertcat(B[:, 2 * k], B[:, 2 * k + 1], B[:, 2 * k + 2])
-            x_next = F(X[k][:2 * n], U[k], b)
+            x_next = F(X[k][:2 * n], U[k], b, *th)
             tau = U[k]
         if rate:
             x_next = ca.vertcat(x_next, tau)
@@ -269,10 +304,10 @@ def _transcribe(opti: ca.Opti, X: list, U: list, robot: AerialManipulator,
         opti.subject_to(opti.bounded(-eff, tau, eff))
         if k > 0:
             opti.subject_to(opti.bounded(lo, q, hi))
-        ee = sym.ee(ca.vertcat(B[0:3, 2 * k], q))
+        ee = sym.ee(ca.vertcat(B[0:3, 2 * k], q), *th)
         terms += [(s.w_ee, ee - P[:, k]), (s.w_tau, tau), (w_v, v)]
     opti.subject_to(opti.bounded(lo, X[N][:n], hi))
-    ee_N = sym.ee(ca.vertcat(B[0:3, 2 * N], X[N][:n]))
+    ee_N = sym.ee(ca.vertcat(B[0:3, 2 * N], X[N][:n]), *th)
     terms.append((s.w_terminal, ee_N - P[:, N]))
     opti.minimize(sum(w * ca.sumsqr(r) for w, r in terms))
     return x0, B, P, torques, terms
@@ -298,6 +333,32 @@ def _gauss_newton_hessian(x: ca.MX, p: ca.MX, f: ca.MX, g: ca.MX, terms: list,
     return ca.Function("nlp_hess_l", [x, p, lam_f, lam_g],
                        [ca.gradient(lam_f * f + ca.dot(lam_g, g), x), H], names,
                        ["grad_gamma_x", "hess_gamma_x_x"])
+
+
+def _rti_qp_data(x: ca.MX, p: ca.MX, g: ca.MX, terms: list) -> ca.Function:
+    """The Gauss-Newton QP of the NLP at ``x``: ``rti_qp(x, p) -> (H, grad, g, A)`` with
+    ``H = 2 J^T W J`` and ``grad = 2 J^T W r`` (the cost's gradient) from the residuals ``r``
+    of ``terms`` and their Jacobian ``J``, and the constraints ``g`` with their Jacobian
+    ``A``. The step ``dx`` then solves ``min 1/2 dx^T H dx + grad^T dx`` subject to
+    ``lbg - g <= A dx <= ubg - g``."""
+    r = ca.vertcat(*[math.sqrt(w) * e for w, e in terms if w > 0])
+    J = ca.jacobian(r, x)
+    return ca.Function("rti_qp", [x, p], [2 * ca.mtimes(J.T, J), 2 * ca.mtimes(J.T, r), g,
+                                           ca.jacobian(g, x)],
+                       ["x", "p"], ["H", "grad", "g", "A"])
+
+
+def _rti_qp_solver(plugin: str, rti: ca.Function) -> ca.Function:
+    """The conic (QP) solver of the RTI step, on the sparsity of ``rti``'s H and A."""
+    structure = {"h": rti.sparsity_out(0), "a": rti.sparsity_out(3)}
+    if plugin == "osqp":
+        opts = {"print_time": False, "error_on_fail": False,
+                "osqp": {"verbose": False, "eps_abs": 1e-9, "eps_rel": 1e-9,
+                         "max_iter": 20000, "polish": True}}
+    else:
+        opts = {"print_time": False, "print_iter": False, "print_header": False,
+                "print_info": False, "error_on_fail": False}
+    return ca.conic("arm_rti_qp", plugin, structure, opts)
 
 
 class _Oracle(ca.Callback):
@@ -336,8 +397,11 @@ class _Oracle(ca.Callback):
         return self._nlp.factory(name, s_in, s_out, aux, opts)
 
 
-def cache_dir() -> Path:
-    """Where compiled MPC solvers are kept: ``$UAVARM_CACHE`` or ``~/.cache/uavarm``."""
+def cache_dir(settings: MpcSettings | None = None) -> Path:
+    """Where compiled MPC solvers are kept: ``settings.cache``, else ``$UAVARM_CACHE`` or
+    ``~/.cache/uavarm`` (libraries in its ``mpc`` folder)."""
+    if settings is not None and settings.cache is not None:
+        return Path(settings.cache)
     env = os.environ.get("UAVARM_CACHE")
     return Path(env) if env else Path.home() / ".cache" / "uavarm"
 
@@ -350,20 +414,60 @@ def c_compiler() -> str | None:
     return None
 
 
-def _robot_tag(robot: AerialManipulator) -> tuple[str, bytes]:
+def _robot_tag(robot: AerialManipulator, library: str = "per-variant") -> tuple[str, bytes]:
     """What the compiled solver's cache key says of the robot: a readable part for the file
-    name (the robot's name, made file-safe, and its number of arm joints) and the bytes that
-    enter the hash (the name and the planar parameters the twin is built from), so that two
-    variants never share a library."""
+    name and the bytes that enter the hash. Per variant: the robot's name, made file-safe,
+    and its number of arm joints; the name and the planar parameters the twin is built from
+    enter the hash, so that two variants never share a library. Per arm size: the number of
+    joints only (the robot's numbers are parameters of the NLP)."""
+    if library == "per-arm-size":
+        return f"{robot.n_arm}j", f"per-arm-size {robot.n_arm}".encode()
     name = re.sub(r"[^A-Za-z0-9_-]+", "_", robot.name)[:40] or "robot"
     planar = PlanarArmModel.from_robot(robot)
     return f"{name}_{robot.n_arm}j", f"{robot.name}\n{planar!r}".encode()
 
 
-def _compile_nlp(solver: ca.Function, own: tuple[ca.Function, ...] = (),
-                 robot: tuple[str, bytes] = ("robot", b"")) -> tuple[Path | None, str]:
-    """C of an nlpsol's functions, compiled to a shared library cached under the hash of the
-    source, the compiler flags, CasADi's version and the robot (``robot``: :func:`_robot_tag`).
+def prune_cache(folder: Path, keep: int) -> list[Path]:
+    """Delete all but the ``keep`` most recently used libraries (``*.so``, by modification
+    time: a load touches its library) in ``folder``; returns the deleted paths. A library
+    another process has loaded stays usable by it (the file is unlinked, not overwritten)."""
+    libs = sorted(folder.glob("arm_mpc_*.so"), key=lambda p: (p.stat().st_mtime_ns, p.name),
+                  reverse=True)
+    gone = []
+    for lib in libs[keep:]:
+        try:
+            lib.unlink()
+            gone.append(lib)
+        except OSError:  # removed meanwhile by another process
+            pass
+    return gone
+
+
+def _zero_pattern(theta: NDArray[np.float64]) -> tuple[bool, ...]:
+    """Which of the robot's numbers (:meth:`PlanarArmModel.parameters`) the NLP holds at 0:
+    those exactly 0 (offsets along x of an arm that points up, the body's own offset), so
+    that the expressions leave out the terms they cancel; the pattern enters the library's
+    cache key."""
+    return tuple(bool(v == 0.0) for v in theta)
+
+
+def _nlp_functions(solver: ca.Function, own: tuple[ca.Function, ...] = ()
+                   ) -> list[ca.Function]:
+    """The functions an nlpsol loads from a library: its oracle ("nlp") and each of its
+    functions, ours (``own``, by name) in place of the solver's."""
+    out = [solver.oracle()]
+    mine = {f.name(): f for f in own}
+    for name in solver.get_function():
+        out.append(mine.pop(name, None) or solver.get_function(name))
+    return out + list(mine.values())
+
+
+def _compile(functions: list[ca.Function], robot: tuple[str, bytes], folder: Path,
+             keep: int) -> tuple[Path | None, str]:
+    """C of ``functions``, compiled to a shared library cached in ``folder`` under the hash of
+    the source, the compiler flags, CasADi's version and the robot (``robot``:
+    :func:`_robot_tag`); after a compile the folder keeps the ``keep`` most recently used
+    libraries (:func:`prune_cache`).
 
     Returns (path of the library or None, a one-line note of what happened).
     """
@@ -372,19 +476,19 @@ def _compile_nlp(solver: ca.Function, own: tuple[ca.Function, ...] = (),
         return None, "no C compiler found: the SX virtual machine solves the MPC"
     with tempfile.TemporaryDirectory() as tmp:
         cg = ca.CodeGenerator("arm_mpc_nlp.c", {})
-        cg.add(solver.oracle())  # "nlp": what nlpsol loads a library by
-        mine = {f.name(): f for f in own}  # in place of the solver's functions of that name
-        for name in solver.get_function():
-            cg.add(mine.pop(name, None) or solver.get_function(name))
-        for f in mine.values():
+        for f in functions:
             cg.add(f)
         src = Path(cg.generate(tmp + os.sep))
         text = src.read_bytes()
         tag, identity = robot
         key = hashlib.sha256(text + " ".join(_CFLAGS).encode() + ca.__version__.encode()
                              + identity)
-        lib = cache_dir() / "mpc" / f"arm_mpc_{tag}_{key.hexdigest()[:24]}.so"
+        lib = folder / f"arm_mpc_{tag}_{key.hexdigest()[:24]}.so"
         if lib.exists():
+            try:
+                os.utime(lib)  # recently used: the pruning keeps it
+            except OSError:
+                pass
             return lib, f"loaded {lib}"
         out = Path(tmp) / "arm_mpc_nlp.so"
         began = time.perf_counter()
@@ -402,6 +506,7 @@ def _compile_nlp(solver: ca.Function, own: tuple[ca.Function, ...] = (),
         except OSError as exc:
             return None, f"cannot write the MPC cache {lib.parent} ({exc}): the SX virtual " \
                          f"machine solves it"
+        prune_cache(folder, keep)
         return lib, f"compiled {lib} in {time.perf_counter() - began:.1f} s"
 
 
@@ -448,7 +553,13 @@ class ArmMpc:
         self.settings = s = settings or MpcSettings()
         self.robot, self.target, self.base = robot, target, base
         n = self.n = robot.n_arm
-        sym = SymbolicDynamics.from_robot(robot)
+        param = s.library == "per-arm-size"
+        planar = PlanarArmModel.from_robot(robot)
+        # the robot's numbers, a parameter of the NLP per arm size (none per variant)
+        self._theta = planar.parameters() if param else np.zeros(0)
+        self._zeros = _zero_pattern(self._theta) if param else ()
+        sym = SymbolicDynamics.from_model(n_arm=n, zeros=self._zeros or None) if param else \
+            SymbolicDynamics.from_model(planar)
         N = s.horizon
         opti = ca.Opti()
         X, U = [], []
@@ -486,20 +597,33 @@ class ArmMpc:
         own: tuple[ca.Function, ...] = ()  # functions of ours in place of nlpsol's
         if s.hessian == "gauss-newton":
             own = (_gauss_newton_hessian(opti.x, opti.p, opti.f, opti.g, terms, s.solver),)
+        rti = _rti_qp_data(opti.x, opti.p, opti.g, terms) if s.mode == "rti" else None
         self.compiled, self.codegen_note = False, "codegen off"
-        solver = None
+        solver = self._rti = None
         if s.codegen == "auto" and os.environ.get("UAVARM_MPC_CODEGEN", "").lower() == "off":
             self.codegen_note = "codegen off ($UAVARM_MPC_CODEGEN)"
         elif s.codegen in ("auto", "on"):
-            lib, self.codegen_note = _compile_nlp(ca.nlpsol("arm_mpc", s.solver, nlp, opts),
-                                                  own, _robot_tag(robot))
+            functions = [rti] if rti is not None else \
+                _nlp_functions(ca.nlpsol("arm_mpc", s.solver, nlp, opts), own)
+            tag, identity = _robot_tag(robot, s.library)
+            if param:
+                identity += bytes(self._zeros)
+            lib, self.codegen_note = _compile(functions, (tag, identity),
+                                              cache_dir(s) / "mpc", s.cache_keep)
             if lib is not None:
                 try:
-                    solver = ca.nlpsol("arm_mpc", s.solver, str(lib), opts)
+                    if rti is not None:
+                        self._rti = ca.external(rti.name(), str(lib))
+                    else:
+                        solver = ca.nlpsol("arm_mpc", s.solver, str(lib), opts)
                     self.compiled = True
                 except RuntimeError as exc:
                     self.codegen_note = f"loading {lib} failed ({str(exc).splitlines()[-1]})"
-        if solver is None and own:  # SX, with our functions: an oracle that hands them out
+        if rti is not None:
+            if self._rti is None:
+                self._rti = rti.expand()
+            self._qp = _rti_qp_solver(s.qp_solver, rti)
+        elif solver is None and own:  # SX, with our functions: an oracle that hands them out
             self._oracle = _Oracle(ca.Function("nlp", [opti.x, opti.p], [opti.f, opti.g],
                                                ["x", "p"], ["f", "g"]).expand(),
                                    tuple(f.expand() for f in own))
@@ -507,6 +631,7 @@ class ArmMpc:
         elif solver is None:
             solver = ca.nlpsol("arm_mpc", s.solver, nlp, dict(opts, expand=True))
         self._solver = solver
+        self._np = opti.p.shape[0]
         self._ng = self._lbg0.size
         self._no_lam = ca.DM.zeros(self._ng)
         self._solves: dict[int, ca.Function] = {}  # the wrapped solve of each warm-start shift
@@ -616,13 +741,15 @@ class ArmMpc:
         of the stage shifted in is the applied torque, forward, or zero) with its first state
         set to x0; ``lam_g`` the constraint multipliers (IPOPT warm start). Out: the
         solution, its multipliers, the torque plan (n, N) and ``[tau at knot 0; sum of the
-        plan]`` (the sum is not finite when an entry is not)."""
+        plan; active torque bounds; active joint bounds]`` (the sum is not finite when an
+        entry is not; the counts as :class:`MpcStats` says). In ``rti`` mode the solve is one
+        QP from the shifted plan (module docstring)."""
         fn = self._solves.get(m)
         if fn is not None:
             return fn
         N, nx, n, nz = self._N, self._nx, self.n, self._nz
         stage = nx + n
-        np_ = self._solver.size1_in(1)  # the parameters
+        np_ = self._np  # the parameters
         w = ca.MX.sym("w", np_ + n)
         z = ca.MX.sym("z", nz)
         lam = ca.MX.sym("lam_g", self._ng)
@@ -636,15 +763,26 @@ class ArmMpc:
         lbg, ubg = ca.MX(ca.DM(self._lbg0)), ca.MX(ca.DM(self._ubg0))
         lbg[self._jl[0].tolist()] = p[self._jl[1].tolist()]
         ubg[self._ju[0].tolist()] = p[self._ju[1].tolist()]
-        sol = self._solver(x0=z0, p=p, lbg=lbg, ubg=ubg,
-                           lam_g0=lam if self.settings.solver == "ipopt" else 0)
-        zs = sol["x"]
+        if self._rti is not None:  # one Gauss-Newton SQP step from the shifted plan
+            H, grad, g, A = self._rti(z0, p)
+            sol = self._qp(h=H, g=grad, a=A, lba=lbg - g, uba=ubg - g)
+            zs, lam_out = z0 + sol["x"], sol["lam_a"]
+        else:
+            sol = self._solver(x0=z0, p=p, lbg=lbg, ubg=ubg,
+                               lam_g0=lam if self.settings.solver == "ipopt" else 0)
+            zs, lam_out = sol["x"], sol["lam_g"]
         if self._plan is None:  # forward: the torques are the inputs
             plan = ca.horzcat(*[zs[k * stage + nx:(k + 1) * stage] for k in range(N)])
         else:
             plan = self._plan(zs, p)
-        head = ca.vertcat(plan[:, 0], ca.sum1(ca.sum2(plan)))
-        fn = ca.Function(f"arm_mpc_step_{m}", [w, z, lam], [zs, sol["lam_g"], plan, head],
+        eff = ca.DM(self.robot.arm_effort_limit)
+        lo, hi = ca.DM(self.robot.arm_lower), ca.DM(self.robot.arm_upper)
+        q = ca.horzcat(*[zs[k * stage:k * stage + n] for k in range(1, N + 1)])
+        active_tau = ca.sum1(ca.sum2(ca.fabs(plan) >= ca.repmat(eff, 1, N) - ACTIVE_TORQUE))
+        active_q = ca.sum1(ca.sum2((q <= ca.repmat(lo, 1, N) + ACTIVE_JOINT)
+                                   + (q >= ca.repmat(hi, 1, N) - ACTIVE_JOINT)))
+        head = ca.vertcat(plan[:, 0], ca.sum1(ca.sum2(plan)), active_tau, active_q)
+        fn = ca.Function(f"arm_mpc_step_{m}", [w, z, lam], [zs, lam_out, plan, head],
                          ["w", "z", "lam_g0"], ["x", "lam_g", "plan", "head"])
         self._solves[m] = fn
         return fn
@@ -681,13 +819,15 @@ class ArmMpc:
             self._tau_last = self._hold(q_arm, B[0:3, 0])
         x0 = np.concatenate([q_arm, v_arm, self._tau_last])[:self._nx]
         w = np.concatenate([x0, B.ravel(order="F"), self._targets(t).ravel(order="F"),
-                            self._tau_last])
+                            self._theta, self._tau_last])
         m, z0 = self._warm_start(t, x0)
         lam = self._lam_g if self._lam_g is not None else self._no_lam
         try:
             solve = self._solve(m)
             z, lam_g, plan, head = solve.call([w, z0, lam])
             stats = solve.stats()
+            if self._rti is not None:  # one SQP iteration: the QP's own success
+                stats = dict(stats, iter_count=1)
             ok = bool(stats.get("success", False))
             status = str(stats.get("return_status", ""))
             if not isinstance(stats.get("return_status"), str):  # Fatrop's flag is a number
@@ -696,8 +836,10 @@ class ArmMpc:
             stats, ok = {}, False
             status = f"exception: {str(exc).strip().splitlines()[-1]}"
         iters = int(stats.get("iter_count", -1))
+        active = (0, 0)
         if ok:
             head = head.nonzeros()
+            active = (int(head[n + 1]), int(head[n + 2]))
             if math.isfinite(head[n]):
                 self._plan_z, self._plan_tau, self._plan_t0 = z, plan, t
                 self._lam_g = lam_g
@@ -714,6 +856,8 @@ class ArmMpc:
             sum(v for k, v in stats.items() if k.startswith("t_wall_")) or None
         self.stats.solver_s.append(float(inner) if inner is not None else float("nan"))
         self.stats.iterations.append(iters)
+        self.stats.active_torque.append(active[0])
+        self.stats.active_joint.append(active[1])
         self.stats.status.append(status)
         return tau.copy()
 
@@ -789,7 +933,8 @@ def reference_opti_ipopt(robot: AerialManipulator, target: Target, base: BaseTra
 
     Returns a function ``step(t, q_arm, v_arm, base_now=None) -> tau`` with the meaning of
     :meth:`ArmMpc.step` (it keeps the torque it returned for the torque-rate cost; a new run
-    needs a new function).
+    needs a new function). Its attribute ``active`` lists, per step, the active torque and
+    joint bounds of the solution, counted as :class:`MpcStats` counts them.
     """
     s = settings or MpcSettings()
     n, N = robot.n_arm, s.horizon
@@ -802,6 +947,11 @@ def reference_opti_ipopt(robot: AerialManipulator, target: Target, base: BaseTra
                                     [Um[:, k] for k in range(N)], robot, sym, s)
     opti.solver("ipopt", {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes",
                           "ipopt.tol": s.tol})
+    plan_tau = ca.horzcat(*torques)
+    plan_q = Xm[:n, 1:]
+    eff = robot.arm_effort_limit[:, None]
+    lo, hi = robot.arm_lower[:, None], robot.arm_upper[:, None]
+    active: list[tuple[int, int]] = []
     sampler = ArmMpc.__new__(ArmMpc)  # reuse ArmMpc's sampling of the base and the target
     sampler.settings, sampler.base, sampler.target, sampler.robot = s, base, target, robot
     last: list[NDArray] = []
@@ -818,6 +968,11 @@ def reference_opti_ipopt(robot: AerialManipulator, target: Target, base: BaseTra
         tau = np.clip(np.asarray(sol.value(torques[0])).ravel(), -robot.arm_effort_limit,
                       robot.arm_effort_limit)
         last.append(tau)
+        T = np.asarray(sol.value(plan_tau)).reshape(n, N, order="F")
+        Q = np.asarray(sol.value(plan_q)).reshape(n, N, order="F")
+        active.append((int(np.sum(np.abs(T) >= eff - ACTIVE_TORQUE)),
+                       int(np.sum((Q <= lo + ACTIVE_JOINT) | (Q >= hi - ACTIVE_JOINT)))))
         return tau
 
+    step.active = active
     return step
