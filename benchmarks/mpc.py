@@ -12,12 +12,13 @@ reference:
 
 * ``default``: the default variant under the default scenario's ridge, on a prescribed base;
 * ``heavy arm x2``: the arm's masses and inertias doubled, on a fast swing of the target from
-  above the shoulder to 90 degrees either side (a quarter of the swing every second): the
-  torque limits bind;
+  above the shoulder to 90 degrees either side (a quarter of the swing every second), over a
+  hovering base: the torque limits bind;
 * ``swing to the shoulder limit``: the nominal arm on that swing, which the shoulder cannot
   follow within its 1.4 rad limit: the joint limit binds;
-* ``free base, pose filter``: the swing on the free base, the arm controller told the pose
-  filter's estimate (noisy position and attitude measurements).
+* ``free base, pose filter``: a slower swing (60 degrees, 8 s) on the free base, the arm
+  controller told the pose filter's estimate (noisy position and attitude measurements); the
+  faster swing pitches the base past its limit.
 
 Per run: the share of steps whose plan holds a bound active (any, torque, joint: a torque within
 1e-3 N m of its limit, a joint within 1 mrad of its limit, anywhere in the plan), per-step wall
@@ -57,8 +58,6 @@ from uavarm.sim import SimSettings, simulate
 
 LIMITS = VehicleLimits(2.0, 30.0, 0.6, 2.0)
 HOVER = (1.2, 1.8)  # [m] the base of the swing cases
-SWING_DEG = 90.0  # [deg] how far the swing takes the target from above the shoulder
-SWING_S = 4.0  # [s] the whole swing: up, one side, up, the other side, up
 
 
 class _Reference:
@@ -111,11 +110,12 @@ MODES = (  # name, settings (None: the reference)
     ("rti", MpcSettings(mode="rti")),
     ("reference Opti+IPOPT", None),
 )
-CASES = (  # name, arm mass factor, target ("ridge" | "swing"), base mode, pose filter
+CASES = (  # name, arm mass factor, target (ridge | swing: (deg, s)), base mode, pose filter
     ("default", 1.0, "ridge", "prescribed", False),
-    ("heavy arm x2", 2.0, "swing", "prescribed", False),
-    ("swing to the shoulder limit", 1.0, "swing", "prescribed", False),
-    ("free base, pose filter", 1.0, "swing", "free", True),
+    ("heavy arm x2", 2.0, (90.0, 4.0), "prescribed", False),
+    ("swing to the shoulder limit", 1.0, (90.0, 4.0), "prescribed", False),
+    # the 90-degree swing in 4 s (or 8 s) pitches the free base past its 0.6 rad limit
+    ("free base, pose filter", 1.0, (60.0, 8.0), "free", True),
 )
 FILTER = Disturbance(position_noise=0.01, attitude_noise=0.005, use_estimate=True)
 
@@ -129,9 +129,10 @@ def ridge_task():
     return target, base
 
 
-def swing_task(robot):
-    """A target swung on a 0.8 m circle about the shoulder, from above it to SWING_DEG either
-    side and back, over a hovering base."""
+def swing_task(robot, deg: float = 90.0, seconds: float = 4.0):
+    """A target swung on a 0.8 m circle about the shoulder, from above it to ``deg`` either
+    side and back (up, one side, up, the other side, up in ``seconds``), over a hovering
+    base."""
     shoulder = np.array(HOVER) + (0.0, robot.model.jointPlacements[
         robot.arm_joint_ids[0]].translation[2])
 
@@ -139,9 +140,8 @@ def swing_task(robot):
         a = math.radians(deg)
         return shoulder + 0.8 * np.array([math.sin(a), math.cos(a)])
 
-    target = targets.polyline([at(0), at(-SWING_DEG), at(0), at(SWING_DEG), at(0)], SWING_S,
-                              0.05)
-    tw = np.linspace(0.0, SWING_S, 6)
+    target = targets.polyline([at(0), at(-deg), at(0), at(deg), at(0)], seconds, 0.05)
+    tw = np.linspace(0.0, seconds, 6)
     base = BaseTrajectory.from_waypoints(tw, np.tile(HOVER, (6, 1)), LIMITS, check=False)
     return target, base
 
@@ -175,7 +175,9 @@ def bench_run(robot, target, base, settings: MpcSettings, mode: str, reference: 
     res = simulate(robot, base, target, arm, sim, disturbance, duration=seconds)
     ok = np.isfinite(res.arm_ee[:, 0])
     row = {"base_mode": mode, "setup_s": setup,
-           "rmse_m": rmse(res.arm_ee[ok], res.arm_target[ok]), "completed": res.completed}
+           "rmse_m": rmse(res.arm_ee[ok], res.arm_target[ok]), "completed": res.completed,
+           **({"stopped": f"{res.events[0].kind} at {res.events[0].t:.2f} s: "
+                          f"{res.events[0].detail}"} if res.events else {})}
     if reference:
         wall = np.array(arm.wall[1:])
         row.update(_shares(arm.step_fn.active))
@@ -190,6 +192,8 @@ def bench_run(robot, target, base, settings: MpcSettings, mode: str, reference: 
         row["iterations_median"] = float(np.median(st.iterations[1:]))
         row["iterations_max"] = int(np.max(st.iterations[1:]))
         row["fallbacks"] = len(st.fallbacks)
+        row["rescued"] = len(st.rescued)
+        row["relaxed"] = len(st.relaxed)
     row["step_median_ms"] = float(np.median(wall) * 1e3)
     row["step_p95_ms"] = float(np.percentile(wall, 95) * 1e3)
     return row, res.arm_ee
@@ -201,7 +205,7 @@ def run_cases(seconds: float) -> dict:
     out = {}
     for case, factor, kind, mode, pose_filter in CASES:
         robot = scale_arm_mass(nominal, factor)
-        target, base = ridge_task() if kind == "ridge" else swing_task(robot)
+        target, base = ridge_task() if kind == "ridge" else swing_task(robot, *kind)
         # the swing leaves the arm's limited reach: the run goes on past the reach and
         # joint-limit events (the plant may cross a limit between knots; see the report)
         sim = SimSettings(base_mode=mode, reach_tolerance=math.inf, joint_tolerance=math.inf)
@@ -219,7 +223,9 @@ def run_cases(seconds: float) -> dict:
             row["step_vs_reference"] = row["step_median_ms"] / runs[ref_name]["step_median_ms"]
             row["step_vs_today_converged"] = row["step_median_ms"] / runs[TODAY]["step_median_ms"]
             row["rmse_vs_converged"] = row["rmse_m"] / runs["converged"]["rmse_m"]
-        out[case] = {"arm_mass_factor": factor, "target": kind, "base_mode": mode,
+        out[case] = {"arm_mass_factor": factor,
+                     "target": kind if kind == "ridge" else f"swing {kind[0]:g} deg, {kind[1]:g} s",
+                     "base_mode": mode,
                      "pose_filter": pose_filter, "runs": runs}
     return out
 

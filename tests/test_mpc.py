@@ -39,7 +39,10 @@ def _base(target: targets.Target, offset=(0.0, -0.6)) -> BaseTrajectory:
     (dict(w_dtau=float("nan")), "w_dtau"), (dict(solver="x"), "solver"),
     (dict(integrator="euler"), "integrator"), (dict(base_prediction="shift"), "base_prediction"),
     (dict(codegen="yes"), "codegen"), (dict(max_iter=0), "max_iter"),
-    (dict(base_pitch_hz=-2.0), "base_pitch_hz"), (dict(hessian="bfgs"), "hessian")])
+    (dict(base_pitch_hz=-2.0), "base_pitch_hz"), (dict(hessian="bfgs"), "hessian"),
+    (dict(mode="sqp"), "mode"), (dict(qp_solver="hpipm"), "qp_solver"),
+    (dict(library="shared"), "library"), (dict(cache_keep=0), "cache_keep"),
+    (dict(cache=""), "cache")])
 def test_bad_settings(kw, pattern):
     with pytest.raises(MpcError, match=pattern):
         MpcSettings(**kw)
@@ -100,6 +103,58 @@ def test_tracks_within_3mm_on_a_prescribed_base_and_keeps_limits(default_robot, 
     assert not arm.mpc.stats.fallbacks
 
 
+def _swing(robot, seconds: float, deg: float = 90.0):
+    """A target swung on a 0.8 m circle about the shoulder of a hovering base, from above it
+    to ``deg`` aside and back in ``seconds`` (benchmarks/mpc.py's binding cases)."""
+    hover = np.array([1.2, 1.8])
+    shoulder = hover + (0.0, 0.1)
+    pts = [shoulder + 0.8 * np.array([np.sin(a), np.cos(a)])
+           for a in np.radians([0.0, -deg, 0.0])]
+    target = targets.polyline(pts, seconds, 0.05)
+    tw = np.linspace(0.0, seconds, 6)
+    base = BaseTrajectory.from_waypoints(tw, np.tile(hover, (6, 1)),
+                                         VehicleLimits(2.0, 30.0, 0.6, 2.0), check=False)
+    return target, base
+
+
+def _track(robot, target, base, settings, seconds):
+    arm = MpcArm(robot, target, base, settings)
+    res = simulate(robot, base, target, arm, SimSettings(base_mode="prescribed",
+                                                         joint_tolerance=np.inf,
+                                                         reach_tolerance=np.inf),
+                   duration=seconds)
+    ok = np.isfinite(res.arm_ee[:, 0])
+    return rmse(res.arm_ee[ok], res.arm_target[ok]), arm.mpc.stats, res
+
+
+@pytest.mark.parametrize("qp_solver", ["qrqp", "osqp"])
+def test_rti_tracks_within_10_percent_of_the_converged_mode(default_robot, qp_solver):
+    base = _base(TARGET)
+    conv, _, _ = _track(default_robot, TARGET, base, OFF, 2.0)
+    rti, st, res = _track(default_robot, TARGET, base,
+                          replace(OFF, mode="rti", qp_solver=qp_solver), 2.0)
+    assert rti <= 1.1 * conv
+    assert set(st.iterations) == {1} and not st.fallbacks
+    assert np.all(np.abs(res.tau_arm) <= default_robot.arm_effort_limit + 1e-9)
+
+
+def test_rti_on_limits_that_bind_tracks_as_the_converged_solve():
+    """The heavy arm on a fast swing: the torque limits bind in most steps, and one QP per
+    step (qrqp, the default) tracks within 10 % of a solve to convergence (IPOPT: Fatrop
+    fails on this swing, the benchmark says how often). Near the shoulder's limit the QP
+    with the joint limits has no feasible point in some steps; they solve it without."""
+    robot = load_robot("quadrotor_2link_heavy")
+    target, base = _swing(robot, 2.0)
+    conv, cst, _ = _track(robot, target, base, replace(OFF, solver="ipopt"), 1.5)
+    rti, st, res = _track(robot, target, base, replace(OFF, mode="rti"), 1.5)
+    assert 0 < len(st.relaxed) <= 6
+    assert not cst.fallbacks and not st.fallbacks
+    assert np.mean(np.array(st.active_torque) > 0) >= 0.3  # the limits bind
+    assert np.mean(np.array(cst.active_torque) > 0) >= 0.3
+    assert rti <= 1.1 * conv, (rti, conv)
+    assert np.all(np.abs(res.tau_arm) <= robot.arm_effort_limit + 1e-9)
+
+
 # measured on 2 s of the default plan (mm): prescribed 1.5, free 1.5, heavy arm 1.5, gusts 2.3,
 # noisy estimate 12.1; the bounds leave about 2x
 RMSE_BOUND_M = {"prescribed": 0.003, "free": 0.003, "free, heavy arm": 0.003,
@@ -142,9 +197,11 @@ def test_free_base_needs_the_told_deviation_in_the_horizon(default_robot, stored
 
 def test_infeasible_start_falls_back_without_raising(default_robot, caplog):
     """An arm at its shoulder limit spinning outward at 20 rad/s cannot stop within the effort
-    limits before the next knot: the solver fails, the step logs one line and holds gravity."""
+    limits before the next knot: the solver fails, the step logs one line and holds gravity
+    (without the rescue; with it, see the next test)."""
     base = _base(TARGET)
-    mpc = ArmMpc(default_robot, TARGET, base, MpcSettings(max_iter=30, codegen="off"))
+    mpc = ArmMpc(default_robot, TARGET, base, MpcSettings(max_iter=30, codegen="off",
+                                                          rescue=False))
     b = base.at(0.0)
     q_arm, v_arm = np.array([1.39, 0.0]), np.array([20.0, 0.0])
     tau = mpc.step(0.0, q_arm, v_arm)
@@ -162,6 +219,19 @@ def test_infeasible_start_falls_back_without_raising(default_robot, caplog):
     assert mpc.stats.fallbacks == [0.0] and mpc.stats.status[-1] != mpc.stats.status[0]
 
 
+def test_a_failed_converged_step_is_rescued_by_the_qp_step(default_robot):
+    """The same infeasible start with the rescue: the QP with the joint limits has no
+    feasible point either, the one without them does; it brakes the shoulder at its effort
+    limit, and the step counts as rescued and relaxed, not as a fallback."""
+    base = _base(TARGET)
+    mpc = ArmMpc(default_robot, TARGET, base, MpcSettings(max_iter=30, codegen="off",
+                                                          rescue=True))
+    tau = mpc.step(0.0, np.array([1.39, 0.0]), np.array([20.0, 0.0]))
+    assert mpc.stats.fallbacks == [] and mpc.stats.events == []
+    assert mpc.stats.rescued == [0.0] and mpc.stats.relaxed == [0.0]
+    assert tau[0] == pytest.approx(-default_robot.arm_effort_limit[0])
+
+
 def test_a_solver_exception_applies_the_last_feasible_plan(default_robot):
     base = _base(TARGET)
     mpc = ArmMpc(default_robot, TARGET, base, MpcSettings(horizon=5, codegen="off"))
@@ -174,7 +244,7 @@ def test_a_solver_exception_applies_the_last_feasible_plan(default_robot):
         def call(self, args):
             raise RuntimeError("Error in Function::call for 'arm_mpc'\nsomething broke")
 
-    mpc._solve = lambda m: Broken()
+    mpc._solve = lambda m, kind="nlp": Broken()  # the rescue's QP too
     for k in (1, 2):
         tau = mpc.step(k * 0.05, q0, np.zeros(2))
         np.testing.assert_allclose(tau, planned[:, k])

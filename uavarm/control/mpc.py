@@ -66,15 +66,42 @@ two solutions. ``hessian="exact"`` gives the exact Hessian back. Each
 step warm-starts from the last solution shifted to the current knot; the shift, the
 constraint bounds (x0), the solve and the plan's extraction are one CasADi function (one per
 shift), so the arrays cross between Python and CasADi once per step (a crossing costs about
-15 us plus 50 ns per number) and the solution stays a CasADi matrix between steps. When a
-C compiler is found (``codegen="auto"``, unless the environment variable
+15 us plus 50 ns per number) and the solution stays a CasADi matrix between steps.
+
+**Real-time iteration.** With ``mode="rti"`` a step does not iterate: it linearises the
+problem once at the last plan shifted to the current knot (the constraints and the cost's
+residuals, so the QP's Hessian is the Gauss-Newton one) and applies the solution of that one
+QP (``qp_solver``: CasADi's active-set ``qrqp``, the fastest measured, or ``osqp``). The
+next step starts from this plan, so over the steps the iterations of a converged solve are
+spread over the control periods. Where the joint limits bind, the linearised QP can have no
+feasible point though the problem has one; the step then solves the QP without the plan's
+joint limits (the torque limits stay) and counts it in ``stats.relaxed``. With ``rescue``
+the same QP step rescues a converged step whose solver fails (Fatrop fails to converge in
+many steps of the benchmark's binding swings, where IPOPT does not): it is applied before
+the fallback and counted in ``stats.rescued``. It is off by default: on the swing to the
+shoulder limit Fatrop once did not return from the warm start a rescued step had left.
+
+**One compiled solver per arm size.** By default (``library="per-arm-size"``) the robot's
+numbers (each body's offset, angle, axis sign, mass, centre of mass and inertia, the EE
+offset and gravity: :meth:`PlanarArmModel.parameters`) are a parameter of the NLP, so one
+problem, and one compiled library, serves every robot with that many arm joints (the heavy
+arm and the long arm load the default's); the numbers that are exactly zero are held at zero,
+and their pattern is part of the library's key. ``library="per-variant"`` makes them
+constants again (one library per robot, a slightly faster step; docs/concepts/mpc.md).
+When a C compiler is found (``codegen="auto"``, unless the environment variable
 ``UAVARM_MPC_CODEGEN`` is ``off``; the test suite sets it), the NLP's functions (objective,
-constraints, their derivatives and the Hessian; each stage function generated once) are
-generated as C, compiled once with ``-O2`` and cached on disk under the hash of the source
-and of the robot (its name and planar parameters; the file is named after the robot and its
-number of joints, so variants never share one) in ``$UAVARM_CACHE`` or ``~/.cache/uavarm``,
-so a second process loads the shared library at once; without a compiler, or if compiling
-fails, the same problem is solved on CasADi's expanded SX virtual machine (slower per step).
+constraints, their derivatives and the Hessian; each stage function generated once), or in
+``rti`` mode the QP's data, are generated as C, compiled once with ``-O2`` and cached on
+disk under the hash of the source and of the robot's part of the key, in the ``mpc`` folder
+of ``settings.cache`` (else ``$UAVARM_CACHE`` or ``~/.cache/uavarm``, read when the MPC is
+built), so a second process loads the shared library at once. After each compile the
+folder keeps the ``cache_keep`` most recently used libraries (a load counts as a use) and
+deletes the others. Without a compiler, or if compiling fails, the same problem is solved on
+CasADi's expanded SX virtual machine (slower per step).
+
+**Active bounds.** Each step counts the bounds its plan holds active (a torque within
+``ACTIVE_TORQUE`` of its limit at knots 0 to N - 1, a joint within ``ACTIVE_JOINT`` of its
+limit at knots 1 to N) in ``stats.active_torque`` and ``stats.active_joint``.
 :func:`reference_opti_ipopt` is the straightforward formulation (Opti + IPOPT, MX, no
 expansion, cold start) that ``benchmarks/mpc.py`` measures against; the measured step times
 are in docs/concepts/mpc.md.
@@ -188,6 +215,11 @@ class MpcSettings:
     # the MPC is built (a study passes its own)
     cache: str | None = None
     cache_keep: int = 8  # libraries kept in the cache, the most recently used
+    # a converged step whose solver fails (Fatrop, where the limits bind) takes the RTI's QP
+    # step from the shifted plan before it falls back to the last plan. Off by default: on the
+    # benchmark's swing to the shoulder limit, Fatrop (CasADi 3.8.2) did not return from a
+    # warm start such a step had left
+    rescue: bool = False
 
     def __post_init__(self) -> None:
         if not (isinstance(self.horizon, int) and self.horizon >= 1):
@@ -232,6 +264,11 @@ class MpcStats:
     # 0 to N - 1), joint angles within ACTIVE_JOINT of theirs (knots 1 to N)
     active_torque: list[int] = field(default_factory=list)
     active_joint: list[int] = field(default_factory=list)
+    # [s] times an RTI step solved its QP without the plan's joint limits (the QP with them
+    # had no feasible point)
+    relaxed: list[float] = field(default_factory=list)
+    # [s] times a converged step's solver failed and the RTI's QP step was applied (rescue)
+    rescued: list[float] = field(default_factory=list)
     status: list[str] = field(default_factory=list)
     fallbacks: list[float] = field(default_factory=list)  # [s] times a fallback was used
     events: list[str] = field(default_factory=list)  # one line per fallback
@@ -356,8 +393,9 @@ def _rti_qp_solver(plugin: str, rti: ca.Function) -> ca.Function:
                 "osqp": {"verbose": False, "eps_abs": 1e-9, "eps_rel": 1e-9,
                          "max_iter": 20000, "polish": True}}
     else:
+        # an iteration limit: near a degenerate active set qrqp can cycle without one
         opts = {"print_time": False, "print_iter": False, "print_header": False,
-                "print_info": False, "error_on_fail": False}
+                "print_info": False, "error_on_fail": False, "max_iter": 200}
     return ca.conic("arm_rti_qp", plugin, structure, opts)
 
 
@@ -510,6 +548,27 @@ def _compile(functions: list[ca.Function], robot: tuple[str, bytes], folder: Pat
         return lib, f"compiled {lib} in {time.perf_counter() - began:.1f} s"
 
 
+def _joint_rows(lbg: NDArray, ubg: NDArray, N: int, nx: int, n: int,
+                robot: AerialManipulator) -> list[int]:
+    """The rows of the constraints that hold the joint limits, in the order
+    :func:`_transcribe` declares them: per knot k the gap (nx), at k = 0 the initial state
+    (nx), the torque limits (n), at k > 0 the joint limits (n); then the last knot's joint
+    limits. None are returned when the rows there are not the joint limits (then nothing is
+    left out)."""
+    rows, i = [], 0
+    for k in range(N):
+        i += 2 * nx if k == 0 else nx
+        i += n
+        if k > 0:
+            rows += range(i, i + n)
+            i += n
+    rows += range(i, i + n)
+    if i + n != lbg.size or not (np.array_equal(lbg[rows], np.tile(robot.arm_lower, N))
+                                 and np.array_equal(ubg[rows], np.tile(robot.arm_upper, N))):
+        return []
+    return rows
+
+
 def _check_vector(name: str, value, size: int) -> NDArray[np.float64]:
     try:
         a = np.asarray(value, dtype=float).reshape(-1)
@@ -598,6 +657,9 @@ class ArmMpc:
         if s.hessian == "gauss-newton":
             own = (_gauss_newton_hessian(opti.x, opti.p, opti.f, opti.g, terms, s.solver),)
         rti = _rti_qp_data(opti.x, opti.p, opti.g, terms) if s.mode == "rti" else None
+        # what the converged mode's rescue builds the QP from, when it is first needed
+        self._qp_parts = (opti.x, opti.p, opti.g, terms)
+        self._qp = None
         self.compiled, self.codegen_note = False, "codegen off"
         solver = self._rti = None
         if s.codegen == "auto" and os.environ.get("UAVARM_MPC_CODEGEN", "").lower() == "off":
@@ -633,8 +695,10 @@ class ArmMpc:
         self._solver = solver
         self._np = opti.p.shape[0]
         self._ng = self._lbg0.size
+        self._joint_rows = _joint_rows(self._lbg0, self._ubg0, N, nx, n, robot)
         self._no_lam = ca.DM.zeros(self._ng)
-        self._solves: dict[int, ca.Function] = {}  # the wrapped solve of each warm-start shift
+        # the wrapped solve of each warm-start shift (and whether the joint limits are left out)
+        self._solves: dict[tuple[int, bool], ca.Function] = {}
         self._lam_g: ca.DM | None = None
         self._tau_last: NDArray | None = None
         # the last feasible solution (DM, in the solver's order), its torques (DM, n x N), time
@@ -643,7 +707,7 @@ class ArmMpc:
         self._plan_t0 = 0.0
         self.stats = MpcStats()
         for m in (0, 1):  # the shifts of a first and a regular step, built with the set-up
-            self._solve(m)
+            self._solve(m, "qp" if s.mode == "rti" else "nlp")
         self.setup_s = time.perf_counter() - began
 
     def reset(self) -> None:
@@ -733,7 +797,15 @@ class ArmMpc:
         u0 = self._tau_last if self.settings.formulation == "forward" else np.zeros(self.n)
         return 0, ca.DM(np.tile(np.concatenate([x0, u0]), self._N + 1)[:self._nz])
 
-    def _solve(self, m: int) -> ca.Function:
+    def _ensure_qp(self) -> None:
+        """The RTI's QP data (SX virtual machine) and QP solver, for the converged mode's
+        rescue (built at the first solver failure)."""
+        if self._rti is None:
+            rti = _rti_qp_data(*self._qp_parts)
+            self._rti = rti.expand()
+            self._qp = _rti_qp_solver(self.settings.qp_solver, rti)
+
+    def _solve(self, m: int, kind: str = "nlp") -> ca.Function:
         """The solve of one step as one CasADi function (built once per shift m), so that the
         arrays cross between Python and CasADi once: ``(w, z, lam_g) -> (z*, lam_g*, plan,
         head)``. ``w`` is the parameters and the torque being applied (n); ``z`` the solution
@@ -744,9 +816,12 @@ class ArmMpc:
         plan; active torque bounds; active joint bounds]`` (the sum is not finite when an
         entry is not; the counts as :class:`MpcStats` says). In ``rti`` mode the solve is one
         QP from the shifted plan (module docstring)."""
-        fn = self._solves.get(m)
+        fn = self._solves.get((m, kind))
         if fn is not None:
             return fn
+        if kind != "nlp":
+            self._ensure_qp()
+        relaxed = kind == "qp-relaxed"
         N, nx, n, nz = self._N, self._nx, self.n, self._nz
         stage = nx + n
         np_ = self._np  # the parameters
@@ -760,10 +835,13 @@ class ArmMpc:
         else:
             last = ca.vertcat(z[nz - nx:], z[nz - nx - n:nz - nx])
             z0 = ca.vertcat(x0, z[m * stage + nx:], u0, *([last] * (m - 1)), z[nz - nx:])
-        lbg, ubg = ca.MX(ca.DM(self._lbg0)), ca.MX(ca.DM(self._ubg0))
+        lbg0, ubg0 = self._lbg0.copy(), self._ubg0.copy()
+        if relaxed:  # the plan's joint limits left out
+            lbg0[self._joint_rows], ubg0[self._joint_rows] = -np.inf, np.inf
+        lbg, ubg = ca.MX(ca.DM(lbg0)), ca.MX(ca.DM(ubg0))
         lbg[self._jl[0].tolist()] = p[self._jl[1].tolist()]
         ubg[self._ju[0].tolist()] = p[self._ju[1].tolist()]
-        if self._rti is not None:  # one Gauss-Newton SQP step from the shifted plan
+        if kind != "nlp":  # one Gauss-Newton SQP step from the shifted plan
             H, grad, g, A = self._rti(z0, p)
             sol = self._qp(h=H, g=grad, a=A, lba=lbg - g, uba=ubg - g)
             zs, lam_out = z0 + sol["x"], sol["lam_a"]
@@ -784,7 +862,7 @@ class ArmMpc:
         head = ca.vertcat(plan[:, 0], ca.sum1(ca.sum2(plan)), active_tau, active_q)
         fn = ca.Function(f"arm_mpc_step_{m}", [w, z, lam], [zs, lam_out, plan, head],
                          ["w", "z", "lam_g0"], ["x", "lam_g", "plan", "head"])
-        self._solves[m] = fn
+        self._solves[(m, kind)] = fn
         return fn
 
     # ------------------------------------------------------------------ stepping
@@ -822,20 +900,38 @@ class ArmMpc:
                             self._theta, self._tau_last])
         m, z0 = self._warm_start(t, x0)
         lam = self._lam_g if self._lam_g is not None else self._no_lam
-        try:
-            solve = self._solve(m)
-            z, lam_g, plan, head = solve.call([w, z0, lam])
-            stats = solve.stats()
-            if self._rti is not None:  # one SQP iteration: the QP's own success
-                stats = dict(stats, iter_count=1)
-            ok = bool(stats.get("success", False))
-            status = str(stats.get("return_status", ""))
-            if not isinstance(stats.get("return_status"), str):  # Fatrop's flag is a number
-                status = f"{stats.get('unified_return_status', '')} (flag {status})"
-        except RuntimeError as exc:  # an exception inside the solver or a callback
-            stats, ok = {}, False
-            status = f"exception: {str(exc).strip().splitlines()[-1]}"
+        # the RTI's QP, linearised at a guess, may have no feasible point when the joint
+        # limits bind: then the same QP without the joint limits of the plan (the torque
+        # limits stay), counted in stats.relaxed; a converged step whose solver fails takes
+        # the RTI's step (rescue, counted in stats.rescued) before it falls back
+        kinds = ("qp", "qp-relaxed") if s.mode == "rti" else \
+            ("nlp", "qp", "qp-relaxed") if s.rescue else ("nlp",)
+        first = None
+        for kind in kinds:
+            try:
+                solve = self._solve(m, kind)
+                z, lam_g, plan, head = solve.call([w, z0, lam])
+                stats = solve.stats()
+                if kind != "nlp":  # one SQP iteration: the QP's own success
+                    stats = dict(stats, iter_count=1)
+                ok = bool(stats.get("success", False))
+                status = str(stats.get("return_status", ""))
+                if not isinstance(stats.get("return_status"), str):  # Fatrop's flag: a number
+                    status = f"{stats.get('unified_return_status', '')} (flag {status})"
+            except RuntimeError as exc:  # an exception inside the solver or a callback
+                stats, ok = {}, False
+                status = f"exception: {str(exc).strip().splitlines()[-1]}"
+            if first is None:
+                first = (status, int(stats.get("iter_count", -1)))
+            if ok:
+                if kind == "qp-relaxed":
+                    self.stats.relaxed.append(t)
+                if s.mode == "converged" and kind != "nlp":
+                    self.stats.rescued.append(t)
+                break
         iters = int(stats.get("iter_count", -1))
+        if not ok:  # the first solver's status and iterations
+            status, iters = first
         active = (0, 0)
         if ok:
             head = head.nonzeros()
@@ -873,7 +969,9 @@ class ArmMpc:
                                                      f"t = {self._plan_t0:.3f} s"
         else:
             tau, what = self._hold(q_arm, pose), "the gravity torque (no feasible plan left)"
-        line = (f"mpc: t = {t:.3f} s: solver {self.settings.solver} failed with status "
+        solver = f"{self.settings.qp_solver} (rti)" if self.settings.mode == "rti" else \
+            self.settings.solver
+        line = (f"mpc: t = {t:.3f} s: solver {solver} failed with status "
                 f"{status!r} after {iters} iterations; applied {what}")
         self.stats.events.append(line)
         log.warning(line)
