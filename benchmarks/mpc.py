@@ -43,6 +43,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import multiprocessing
 import time
 
 import numpy as np
@@ -199,6 +200,32 @@ def bench_run(robot, target, base, settings: MpcSettings, mode: str, reference: 
     return row, res.arm_ee
 
 
+RUN_TIMEOUT_S = 120.0  # a run that has not returned by then is reported as hung
+
+
+def _guarded(fn, *args):
+    """``fn(*args)`` in a forked process: its result, or None when it has not returned within
+    RUN_TIMEOUT_S (Fatrop, CasADi 3.8.2, was seen not to return from some solves of the swing
+    cases)."""
+    ctx = multiprocessing.get_context("fork")
+    recv, send = ctx.Pipe(duplex=False)
+
+    def child():
+        send.send(fn(*args))
+
+    proc = ctx.Process(target=child)
+    proc.start()
+    ready = recv.poll(RUN_TIMEOUT_S)
+    try:
+        out = recv.recv() if ready else None
+    except EOFError:  # the process ended without a result
+        out = None
+    if not ready:
+        proc.kill()
+    proc.join()
+    return out
+
+
 def run_cases(seconds: float) -> dict:
     """Every case in every mode (module docstring)."""
     nominal = load_robot("quadrotor_2link")
@@ -211,18 +238,24 @@ def run_cases(seconds: float) -> dict:
         sim = SimSettings(base_mode=mode, reach_tolerance=math.inf, joint_tolerance=math.inf)
         runs, paths = {}, {}
         for name, settings in MODES:
-            runs[name], paths[name] = bench_run(robot, target, base, settings or MpcSettings(),
-                                                mode, settings is None, seconds,
-                                                FILTER if pose_filter else None, sim)
+            got = _guarded(bench_run, robot, target, base, settings or MpcSettings(), mode,
+                           settings is None, seconds, FILTER if pose_filter else None, sim)
+            if got is None:
+                runs[name] = {"hung": f"no result within {RUN_TIMEOUT_S:g} s"}
+                continue
+            runs[name], paths[name] = got
         ref_name = MODES[-1][0]
         for name, row in runs.items():
+            if name not in paths or ref_name not in paths or TODAY not in paths:
+                continue
             m = min(len(paths[name]), len(paths[ref_name]))
             a, b = paths[name][:m], paths[ref_name][:m]
             ok = np.isfinite(a[:, 0]) & np.isfinite(b[:, 0])
             row["rmse_vs_reference_m"] = rmse(a[ok], b[ok])
             row["step_vs_reference"] = row["step_median_ms"] / runs[ref_name]["step_median_ms"]
             row["step_vs_today_converged"] = row["step_median_ms"] / runs[TODAY]["step_median_ms"]
-            row["rmse_vs_converged"] = row["rmse_m"] / runs["converged"]["rmse_m"]
+            if "rmse_m" in runs["converged"]:
+                row["rmse_vs_converged"] = row["rmse_m"] / runs["converged"]["rmse_m"]
         out[case] = {"arm_mass_factor": factor,
                      "target": kind if kind == "ridge" else f"swing {kind[0]:g} deg, {kind[1]:g} s",
                      "base_mode": mode,
