@@ -219,6 +219,20 @@ def test_infeasible_start_falls_back_without_raising(default_robot, caplog):
     assert mpc.stats.fallbacks == [0.0] and mpc.stats.status[-1] != mpc.stats.status[0]
 
 
+def test_the_scenarios_mpc_mode_and_library_reach_the_controller(default_robot):
+    from uavarm.experiments import build_arm_controller
+    from uavarm.scenario import parse_scenario
+
+    sc = parse_scenario(SHORT + '[mpc]\nhorizon = 4\nmode = "rti"\nlibrary = "per-variant"\n',
+                        "s.toml")
+    base = _base(sc.build_target())
+    arm, _ = build_arm_controller("mpc", default_robot, sc.build_target(), base, sc, 0)
+    s = arm.mpc.settings
+    assert (s.mode, s.library, s.horizon) == ("rti", "per-variant", 4)
+    arm.mpc.step(0.0, arm.initial_arm, np.zeros(2))
+    assert arm.mpc.stats.iterations == [1] and arm.mpc._theta.size == 0
+
+
 def test_a_failed_converged_step_is_rescued_by_the_qp_step(default_robot):
     """The same infeasible start with the rescue: the QP with the joint limits has no
     feasible point either, the one without them does; it brakes the shoulder at its effort

@@ -58,6 +58,8 @@ def test_defaults_fill_missing_sections():
     (MINIMAL + "[learning]\nepisodes = 0\n", r"episodes = 0 must be >= 1"),
     (MINIMAL + "[learning]\nepisodes = 2.5\n", r"episodes must be an integer"),
     (MINIMAL + "[wind]\nspeed = 3\n", r"unknown section \[wind\]"),
+    (MINIMAL + "[mpc]\nmode = 'sqp'\n", r"\[mpc\] mode = 'sqp' is not allowed; choose one of "
+                                        r"converged, rti"),
     (MINIMAL + "[[obstacles]]\nshape = 'circle'\ncenter = [1, 1]\n", r"needs radius"),
     (MINIMAL + "[[obstacles]]\nshape = 'star'\ncenter = [1, 1]\n", r"'star' is not allowed"),
     (MINIMAL + "[[obstacles]]\nshape = 'box'\ncenter = [1, 1]\nsize = [1, 0]\n", r"needs size"),
