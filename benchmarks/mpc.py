@@ -7,8 +7,8 @@ for ``--seconds``. The reference solves the same problem (same settings, same ro
 cold start with IPOPT on MX, in the same run.
 
 ``cases``: each case runs today's converged mode (per-variant library), the converged mode with
-one library per arm size (the default), the real-time iteration (``mode="rti"``) and the
-reference:
+one library per arm size (the default), the real-time iteration (``mode="rti"``, with qrqp, the
+default, and with OSQP) and the reference:
 
 * ``default``: the default variant under the default scenario's ridge, on a prescribed base;
 * ``heavy arm x2``: the arm's masses and inertias doubled, on a fast swing of the target from
@@ -109,6 +109,7 @@ MODES = (  # name, settings (None: the reference)
     (TODAY, MpcSettings(library="per-variant")),
     ("converged", MpcSettings()),
     ("rti", MpcSettings(mode="rti")),
+    ("rti, osqp", MpcSettings(mode="rti", qp_solver="osqp")),
     ("reference Opti+IPOPT", None),
 )
 CASES = (  # name, arm mass factor, target (ridge | swing: (deg, s)), base mode, pose filter
@@ -195,6 +196,7 @@ def bench_run(robot, target, base, settings: MpcSettings, mode: str, reference: 
         row["fallbacks"] = len(st.fallbacks)
         row["rescued"] = len(st.rescued)
         row["relaxed"] = len(st.relaxed)
+        row["qp_retries"] = len(st.qp_retries)
     row["step_median_ms"] = float(np.median(wall) * 1e3)
     row["step_p95_ms"] = float(np.percentile(wall, 95) * 1e3)
     return row, res.arm_ee

@@ -234,16 +234,17 @@ def test_the_scenarios_mpc_mode_and_library_reach_the_controller(default_robot):
 
 
 def test_a_failed_converged_step_is_rescued_by_the_qp_step(default_robot):
-    """The same infeasible start with the rescue: the QP with the joint limits has no
-    feasible point either, the one without them does; it brakes the shoulder at its effort
-    limit, and the step counts as rescued and relaxed, not as a fallback."""
+    """The same infeasible start with the rescue: qrqp finds no solution of the QP with the
+    joint limits; a retry (OSQP on it, or the QP without the joint limits) does, it brakes
+    the shoulder, and the step counts as rescued, not as a fallback."""
     base = _base(TARGET)
     mpc = ArmMpc(default_robot, TARGET, base, MpcSettings(max_iter=30, codegen="off",
                                                           rescue=True))
     tau = mpc.step(0.0, np.array([1.39, 0.0]), np.array([20.0, 0.0]))
     assert mpc.stats.fallbacks == [] and mpc.stats.events == []
-    assert mpc.stats.rescued == [0.0] and mpc.stats.relaxed == [0.0]
-    assert tau[0] == pytest.approx(-default_robot.arm_effort_limit[0])
+    assert mpc.stats.rescued == [0.0]
+    assert mpc.stats.qp_retries + mpc.stats.relaxed == [0.0]
+    assert tau[0] < -1.0  # against the outward spin
 
 
 def test_a_solver_exception_applies_the_last_feasible_plan(default_robot):

@@ -74,9 +74,10 @@ residuals, so the QP's Hessian is the Gauss-Newton one) and applies the solution
 QP (``qp_solver``: CasADi's active-set ``qrqp``, the fastest measured, or ``osqp``). The
 next step starts from this plan, so over the steps the iterations of a converged solve are
 spread over the control periods. Where the joint limits bind, the linearised QP can have no
-feasible point though the problem has one; the step then solves the QP without the plan's
-joint limits (the torque limits stay) and counts it in ``stats.relaxed``. With ``rescue``
-the same QP step rescues a converged step whose solver fails (Fatrop fails to converge in
+feasible point though the problem has one, and qrqp can hit its iteration limit or return
+NaN on it: the step then solves the same QP with OSQP (``stats.qp_retries``), and if that
+fails too, without the plan's joint limits (the torque limits stay; ``stats.relaxed``). With
+``rescue`` the same QP step rescues a converged step whose solver fails (Fatrop fails to converge in
 many steps of the benchmark's binding swings, where IPOPT does not): it is applied before
 the fallback and counted in ``stats.rescued``. It is off by default: on the swing to the
 shoulder limit Fatrop once did not return from the warm start a rescued step had left.
@@ -267,6 +268,8 @@ class MpcStats:
     # [s] times an RTI step solved its QP without the plan's joint limits (the QP with them
     # had no feasible point)
     relaxed: list[float] = field(default_factory=list)
+    # [s] times the RTI's QP failed with qrqp and OSQP solved it
+    qp_retries: list[float] = field(default_factory=list)
     # [s] times a converged step's solver failed and the RTI's QP step was applied (rescue)
     rescued: list[float] = field(default_factory=list)
     status: list[str] = field(default_factory=list)
@@ -393,9 +396,8 @@ def _rti_qp_solver(plugin: str, rti: ca.Function) -> ca.Function:
                 "osqp": {"verbose": False, "eps_abs": 1e-9, "eps_rel": 1e-9,
                          "max_iter": 20000, "polish": True}}
     else:
-        # an iteration limit: near a degenerate active set qrqp can cycle without one
         opts = {"print_time": False, "print_iter": False, "print_header": False,
-                "print_info": False, "error_on_fail": False, "max_iter": 200}
+                "print_info": False, "error_on_fail": False}
     return ca.conic("arm_rti_qp", plugin, structure, opts)
 
 
@@ -659,7 +661,7 @@ class ArmMpc:
         rti = _rti_qp_data(opti.x, opti.p, opti.g, terms) if s.mode == "rti" else None
         # what the converged mode's rescue builds the QP from, when it is first needed
         self._qp_parts = (opti.x, opti.p, opti.g, terms)
-        self._qp = None
+        self._qps: dict[str, ca.Function] = {}  # the RTI's QP solvers, by plugin
         self.compiled, self.codegen_note = False, "codegen off"
         solver = self._rti = None
         if s.codegen == "auto" and os.environ.get("UAVARM_MPC_CODEGEN", "").lower() == "off":
@@ -684,7 +686,6 @@ class ArmMpc:
         if rti is not None:
             if self._rti is None:
                 self._rti = rti.expand()
-            self._qp = _rti_qp_solver(s.qp_solver, rti)
         elif solver is None and own:  # SX, with our functions: an oracle that hands them out
             self._oracle = _Oracle(ca.Function("nlp", [opti.x, opti.p], [opti.f, opti.g],
                                                ["x", "p"], ["f", "g"]).expand(),
@@ -801,9 +802,13 @@ class ArmMpc:
         """The RTI's QP data (SX virtual machine) and QP solver, for the converged mode's
         rescue (built at the first solver failure)."""
         if self._rti is None:
-            rti = _rti_qp_data(*self._qp_parts)
-            self._rti = rti.expand()
-            self._qp = _rti_qp_solver(self.settings.qp_solver, rti)
+            self._rti = _rti_qp_data(*self._qp_parts).expand()
+
+    def _qp(self, plugin: str) -> ca.Function:
+        """The QP solver ``plugin`` on the sparsity of the RTI's QP (built once)."""
+        if plugin not in self._qps:
+            self._qps[plugin] = _rti_qp_solver(plugin, self._rti)
+        return self._qps[plugin]
 
     def _solve(self, m: int, kind: str = "nlp") -> ca.Function:
         """The solve of one step as one CasADi function (built once per shift m), so that the
@@ -843,7 +848,10 @@ class ArmMpc:
         ubg[self._ju[0].tolist()] = p[self._ju[1].tolist()]
         if kind != "nlp":  # one Gauss-Newton SQP step from the shifted plan
             H, grad, g, A = self._rti(z0, p)
-            sol = self._qp(h=H, g=grad, a=A, lba=lbg - g, uba=ubg - g)
+            # qp, qp-relaxed: the settings' QP solver; qp-osqp: OSQP, the retry where qrqp
+            # hits its iteration limit or returns NaN
+            plugin = "osqp" if kind == "qp-osqp" else self.settings.qp_solver
+            sol = self._qp(plugin)(h=H, g=grad, a=A, lba=lbg - g, uba=ubg - g)
             zs, lam_out = z0 + sol["x"], sol["lam_a"]
         else:
             sol = self._solver(x0=z0, p=p, lbg=lbg, ubg=ubg,
@@ -904,8 +912,9 @@ class ArmMpc:
         # limits bind: then the same QP without the joint limits of the plan (the torque
         # limits stay), counted in stats.relaxed; a converged step whose solver fails takes
         # the RTI's step (rescue, counted in stats.rescued) before it falls back
-        kinds = ("qp", "qp-relaxed") if s.mode == "rti" else \
-            ("nlp", "qp", "qp-relaxed") if s.rescue else ("nlp",)
+        qps = ("qp", "qp-osqp", "qp-relaxed") if s.qp_solver != "osqp" else \
+            ("qp", "qp-relaxed")
+        kinds = qps if s.mode == "rti" else ("nlp", *qps) if s.rescue else ("nlp",)
         first = None
         for kind in kinds:
             try:
@@ -918,6 +927,8 @@ class ArmMpc:
                 status = str(stats.get("return_status", ""))
                 if not isinstance(stats.get("return_status"), str):  # Fatrop's flag: a number
                     status = f"{stats.get('unified_return_status', '')} (flag {status})"
+                if ok and not math.isfinite(head.nonzeros()[n]):
+                    ok, status = False, f"{status} with a non-finite plan"
             except RuntimeError as exc:  # an exception inside the solver or a callback
                 stats, ok = {}, False
                 status = f"exception: {str(exc).strip().splitlines()[-1]}"
@@ -926,6 +937,8 @@ class ArmMpc:
             if ok:
                 if kind == "qp-relaxed":
                     self.stats.relaxed.append(t)
+                if kind == "qp-osqp":
+                    self.stats.qp_retries.append(t)
                 if s.mode == "converged" and kind != "nlp":
                     self.stats.rescued.append(t)
                 break
