@@ -71,7 +71,8 @@ shift), so the arrays cross between Python and CasADi once per step (a crossing 
 **Real-time iteration.** With ``mode="rti"`` a step does not iterate: it linearises the
 problem once at the last plan shifted to the current knot (the constraints and the cost's
 residuals, so the QP's Hessian is the Gauss-Newton one) and applies the solution of that one
-QP (``qp_solver``: CasADi's active-set ``qrqp``, the fastest measured, or ``osqp``). The
+QP (``qp_solver``: CasADi's active-set ``qrqp``, the fastest measured, or ``osqp``, slower
+but the one of the two that stayed stable on the benchmark's swing to the shoulder limit). The
 next step starts from this plan, so over the steps the iterations of a converged solve are
 spread over the control periods. Where the joint limits bind, the linearised QP can have no
 feasible point though the problem has one, and qrqp can hit its iteration limit or return
