@@ -5,6 +5,7 @@ and ``uavarm track --controller mpc``."""
 from __future__ import annotations
 
 import json
+import os
 from dataclasses import replace
 
 import numpy as np
@@ -13,7 +14,7 @@ import pytest
 from planners.trajectory import BaseTrajectory, VehicleLimits
 from uavarm import targets
 from uavarm.cli import main
-from uavarm.control.mpc import ArmMpc, MpcArm, MpcError, MpcSettings, c_compiler
+from uavarm.control.mpc import ArmMpc, MpcArm, MpcError, MpcSettings, c_compiler, prune_cache
 from uavarm.experiments import COMPARE_CONDITIONS, compare_controllers
 from uavarm.metrics import rmse
 from uavarm.model import AerialManipulator
@@ -38,7 +39,10 @@ def _base(target: targets.Target, offset=(0.0, -0.6)) -> BaseTrajectory:
     (dict(w_dtau=float("nan")), "w_dtau"), (dict(solver="x"), "solver"),
     (dict(integrator="euler"), "integrator"), (dict(base_prediction="shift"), "base_prediction"),
     (dict(codegen="yes"), "codegen"), (dict(max_iter=0), "max_iter"),
-    (dict(base_pitch_hz=-2.0), "base_pitch_hz"), (dict(hessian="bfgs"), "hessian")])
+    (dict(base_pitch_hz=-2.0), "base_pitch_hz"), (dict(hessian="bfgs"), "hessian"),
+    (dict(mode="sqp"), "mode"), (dict(qp_solver="hpipm"), "qp_solver"),
+    (dict(library="shared"), "library"), (dict(cache_keep=0), "cache_keep"),
+    (dict(cache=""), "cache")])
 def test_bad_settings(kw, pattern):
     with pytest.raises(MpcError, match=pattern):
         MpcSettings(**kw)
@@ -99,6 +103,58 @@ def test_tracks_within_3mm_on_a_prescribed_base_and_keeps_limits(default_robot, 
     assert not arm.mpc.stats.fallbacks
 
 
+def _swing(robot, seconds: float, deg: float = 90.0):
+    """A target swung on a 0.8 m circle about the shoulder of a hovering base, from above it
+    to ``deg`` aside and back in ``seconds`` (benchmarks/mpc.py's binding cases)."""
+    hover = np.array([1.2, 1.8])
+    shoulder = hover + (0.0, 0.1)
+    pts = [shoulder + 0.8 * np.array([np.sin(a), np.cos(a)])
+           for a in np.radians([0.0, -deg, 0.0])]
+    target = targets.polyline(pts, seconds, 0.05)
+    tw = np.linspace(0.0, seconds, 6)
+    base = BaseTrajectory.from_waypoints(tw, np.tile(hover, (6, 1)),
+                                         VehicleLimits(2.0, 30.0, 0.6, 2.0), check=False)
+    return target, base
+
+
+def _track(robot, target, base, settings, seconds):
+    arm = MpcArm(robot, target, base, settings)
+    res = simulate(robot, base, target, arm, SimSettings(base_mode="prescribed",
+                                                         joint_tolerance=np.inf,
+                                                         reach_tolerance=np.inf),
+                   duration=seconds)
+    ok = np.isfinite(res.arm_ee[:, 0])
+    return rmse(res.arm_ee[ok], res.arm_target[ok]), arm.mpc.stats, res
+
+
+@pytest.mark.parametrize("qp_solver", ["qrqp", "osqp"])
+def test_rti_tracks_within_10_percent_of_the_converged_mode(default_robot, qp_solver):
+    base = _base(TARGET)
+    conv, _, _ = _track(default_robot, TARGET, base, OFF, 2.0)
+    rti, st, res = _track(default_robot, TARGET, base,
+                          replace(OFF, mode="rti", qp_solver=qp_solver), 2.0)
+    assert rti <= 1.1 * conv
+    assert set(st.iterations) == {1} and not st.fallbacks
+    assert np.all(np.abs(res.tau_arm) <= default_robot.arm_effort_limit + 1e-9)
+
+
+def test_rti_on_limits_that_bind_tracks_as_the_converged_solve():
+    """The heavy arm on a fast swing: the torque limits bind in most steps, and one QP per
+    step (qrqp, the default) tracks within 10 % of a solve to convergence (IPOPT: Fatrop
+    fails on this swing, the benchmark says how often). Near the shoulder's limit the QP
+    with the joint limits has no feasible point in some steps; they solve it without."""
+    robot = load_robot("quadrotor_2link_heavy")
+    target, base = _swing(robot, 2.0)
+    conv, cst, _ = _track(robot, target, base, replace(OFF, solver="ipopt"), 1.5)
+    rti, st, res = _track(robot, target, base, replace(OFF, mode="rti"), 1.5)
+    assert 0 < len(st.relaxed) <= 6
+    assert not cst.fallbacks and not st.fallbacks
+    assert np.mean(np.array(st.active_torque) > 0) >= 0.3  # the limits bind
+    assert np.mean(np.array(cst.active_torque) > 0) >= 0.3
+    assert rti <= 1.1 * conv, (rti, conv)
+    assert np.all(np.abs(res.tau_arm) <= robot.arm_effort_limit + 1e-9)
+
+
 # measured on 2 s of the default plan (mm): prescribed 1.5, free 1.5, heavy arm 1.5, gusts 2.3,
 # noisy estimate 12.1; the bounds leave about 2x
 RMSE_BOUND_M = {"prescribed": 0.003, "free": 0.003, "free, heavy arm": 0.003,
@@ -141,9 +197,11 @@ def test_free_base_needs_the_told_deviation_in_the_horizon(default_robot, stored
 
 def test_infeasible_start_falls_back_without_raising(default_robot, caplog):
     """An arm at its shoulder limit spinning outward at 20 rad/s cannot stop within the effort
-    limits before the next knot: the solver fails, the step logs one line and holds gravity."""
+    limits before the next knot: the solver fails, the step logs one line and holds gravity
+    (without the rescue; with it, see the next test)."""
     base = _base(TARGET)
-    mpc = ArmMpc(default_robot, TARGET, base, MpcSettings(max_iter=30, codegen="off"))
+    mpc = ArmMpc(default_robot, TARGET, base, MpcSettings(max_iter=30, codegen="off",
+                                                          rescue=False))
     b = base.at(0.0)
     q_arm, v_arm = np.array([1.39, 0.0]), np.array([20.0, 0.0])
     tau = mpc.step(0.0, q_arm, v_arm)
@@ -161,6 +219,34 @@ def test_infeasible_start_falls_back_without_raising(default_robot, caplog):
     assert mpc.stats.fallbacks == [0.0] and mpc.stats.status[-1] != mpc.stats.status[0]
 
 
+def test_the_scenarios_mpc_mode_and_library_reach_the_controller(default_robot):
+    from uavarm.experiments import build_arm_controller
+    from uavarm.scenario import parse_scenario
+
+    sc = parse_scenario(SHORT + '[mpc]\nhorizon = 4\nmode = "rti"\nlibrary = "per-variant"\n',
+                        "s.toml")
+    base = _base(sc.build_target())
+    arm, _ = build_arm_controller("mpc", default_robot, sc.build_target(), base, sc, 0)
+    s = arm.mpc.settings
+    assert (s.mode, s.library, s.horizon) == ("rti", "per-variant", 4)
+    arm.mpc.step(0.0, arm.initial_arm, np.zeros(2))
+    assert arm.mpc.stats.iterations == [1] and arm.mpc._theta.size == 0
+
+
+def test_a_failed_converged_step_is_rescued_by_the_qp_step(default_robot):
+    """The same infeasible start with the rescue: qrqp finds no solution of the QP with the
+    joint limits; a retry (OSQP on it, or the QP without the joint limits) does, it brakes
+    the shoulder, and the step counts as rescued, not as a fallback."""
+    base = _base(TARGET)
+    mpc = ArmMpc(default_robot, TARGET, base, MpcSettings(max_iter=30, codegen="off",
+                                                          rescue=True))
+    tau = mpc.step(0.0, np.array([1.39, 0.0]), np.array([20.0, 0.0]))
+    assert mpc.stats.fallbacks == [] and mpc.stats.events == []
+    assert mpc.stats.rescued == [0.0]
+    assert mpc.stats.qp_retries + mpc.stats.relaxed == [0.0]
+    assert tau[0] < -1.0  # against the outward spin
+
+
 def test_a_solver_exception_applies_the_last_feasible_plan(default_robot):
     base = _base(TARGET)
     mpc = ArmMpc(default_robot, TARGET, base, MpcSettings(horizon=5, codegen="off"))
@@ -173,7 +259,7 @@ def test_a_solver_exception_applies_the_last_feasible_plan(default_robot):
         def call(self, args):
             raise RuntimeError("Error in Function::call for 'arm_mpc'\nsomething broke")
 
-    mpc._solve = lambda m: Broken()
+    mpc._solve = lambda m, kind="nlp": Broken()  # the rescue's QP too
     for k in (1, 2):
         tau = mpc.step(k * 0.05, q0, np.zeros(2))
         np.testing.assert_allclose(tau, planned[:, k])
@@ -202,14 +288,13 @@ def test_gauss_newton_hessian_reaches_the_exact_hessians_solution(default_robot,
 
 
 @pytest.mark.skipif(c_compiler() is None, reason="no C compiler")
-def test_compiled_solver_equals_the_uncompiled_and_is_cached(default_robot, tmp_path,
-                                                            monkeypatch):
-    monkeypatch.setenv("UAVARM_CACHE", str(tmp_path))
+def test_compiled_solver_equals_the_uncompiled_and_is_cached(default_robot, tmp_path):
     base = _base(TARGET)
     b = base.at(0.0)
     q0 = default_robot.ik(TARGET.p[0], base=(b.x, b.z, b.pitch), branch="positive")
+    # a short compile, in a cache passed explicitly
+    small = MpcSettings(horizon=3, integrator="midpoint", cache=str(tmp_path))
     out, iterations = {}, {}
-    small = MpcSettings(horizon=3, integrator="midpoint")  # a short compile
     for mode in ("on", "off"):
         mpc = ArmMpc(default_robot, TARGET, base, replace(small, codegen=mode))
         assert mpc.compiled == (mode == "on"), mpc.codegen_note
@@ -218,10 +303,18 @@ def test_compiled_solver_equals_the_uncompiled_and_is_cached(default_robot, tmp_
     np.testing.assert_allclose(out["on"], out["off"], atol=1e-7)
     # the same iterations: the library carries the Gauss-Newton Hessian, not the exact one
     assert iterations["on"] == iterations["off"]
-    again = ArmMpc(default_robot, TARGET, base, replace(small, codegen="on"))
-    assert again.compiled and again.codegen_note.startswith("loaded")
+    # one library per arm size: the heavy variant loads it and solves as its own per-variant
+    # problem does uncompiled
+    heavy = load_robot("quadrotor_2link_heavy")
+    again = ArmMpc(heavy, TARGET, base, replace(small, codegen="on"))
+    assert again.compiled and again.codegen_note.startswith("loaded"), again.codegen_note
+    own = ArmMpc(heavy, TARGET, base, replace(small, codegen="off", library="per-variant"))
+    np.testing.assert_allclose([again.step(k * 0.05, q0 + 0.01 * k, np.zeros(2))
+                                for k in range(3)],
+                               [own.step(k * 0.05, q0 + 0.01 * k, np.zeros(2))
+                                for k in range(3)], atol=1e-7)
     assert len(list((tmp_path / "mpc").glob("*.so"))) == 1
-    # another robot compiles its own library, named after it, and it solves as uncompiled
+    # another arm size compiles its own library, and it solves as uncompiled
     robot3 = load_robot("quadrotor_3link")
     q3 = robot3.ik(TARGET.p[0], base=(b.x, b.z, b.pitch))
     out3 = {}
@@ -233,8 +326,45 @@ def test_compiled_solver_equals_the_uncompiled_and_is_cached(default_robot, tmp_
     np.testing.assert_allclose(out3["on"], out3["off"], atol=1e-7)
     names = sorted(p.name for p in (tmp_path / "mpc").glob("*.so"))
     assert len(names) == 2
-    assert names[0].startswith("arm_mpc_quadrotor_2link_2j_")
-    assert names[1].startswith("arm_mpc_quadrotor_3link_3j_")
+    assert names[0].startswith("arm_mpc_2j_") and names[1].startswith("arm_mpc_3j_")
+    # per variant: a library named after the robot; the cache keeps the 2 most recently used
+    ArmMpc(default_robot, TARGET, base, replace(small, codegen="on"))  # used: kept
+    pv = ArmMpc(default_robot, TARGET, base, replace(small, codegen="on", library="per-variant",
+                                                     cache_keep=2))
+    assert pv.compiled, pv.codegen_note
+    names = sorted(p.name for p in (tmp_path / "mpc").glob("*.so"))
+    assert len(names) == 2
+    assert names[0].startswith("arm_mpc_2j_")
+    assert names[1].startswith("arm_mpc_quadrotor_2link_2j_")
+
+
+def test_prune_cache_keeps_the_most_recently_used(tmp_path):
+    for i, name in enumerate(("a", "b", "c", "d")):
+        lib = tmp_path / f"arm_mpc_{name}.so"
+        lib.write_bytes(b"")
+        os.utime(lib, ns=(10**9 * (i + 1), 10**9 * (i + 1)))
+    os.utime(tmp_path / "arm_mpc_a.so", ns=(10**10, 10**10))  # a used last
+    (tmp_path / "other.so").write_bytes(b"")  # not ours: left alone
+    gone = prune_cache(tmp_path, 2)
+    assert sorted(p.name for p in gone) == ["arm_mpc_b.so", "arm_mpc_c.so"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["arm_mpc_a.so", "arm_mpc_d.so",
+                                                          "other.so"]
+
+
+@pytest.mark.parametrize("variant", ["quadrotor_2link", "quadrotor_2link_below"])
+def test_the_per_arm_size_problem_equals_the_per_variant_one(variant):
+    """The arm's numbers as parameters give the same plans as the same numbers as constants
+    (the arm above and below the body: other signs and offsets, one problem)."""
+    robot = load_robot(variant)
+    base = _base(TARGET, (0.0, -0.6) if variant == "quadrotor_2link" else (0.0, 0.6))
+    b = base.at(0.0)
+    q0 = robot.ik(TARGET.p[0], base=(b.x, b.z, b.pitch))
+    plans = {}
+    for library in ("per-arm-size", "per-variant"):
+        mpc = ArmMpc(robot, TARGET, base, replace(OFF, horizon=8, library=library))
+        plans[library] = [mpc.step(k * 0.05, q0 + 0.01 * k, np.zeros(2)) for k in range(3)]
+        assert not mpc.stats.fallbacks
+    np.testing.assert_allclose(plans["per-arm-size"], plans["per-variant"], atol=1e-7)
 
 
 SHORT = """name = "short"
