@@ -138,6 +138,21 @@ class _RampTracker:
     def reset(self) -> None:
         self._tau = None
 
+    def toward_points(self, t: float, q_arm: NDArray, v_arm: NDArray, base: NDArray,
+                      p_now: NDArray, p_next: NDArray, step: NDArray) -> NDArray[np.float64]:
+        """The torque of the ramp between the arm angles that put the EE at ``p_now`` from the
+        told ``base`` now and at ``p_next`` one period later (the told pose extrapolated by
+        its rates); where that IK fails, the measured angles and then ``step`` [rad] beyond
+        the first."""
+        pose = base[:3]
+        q_now = self.ik(p_now, pose, q_arm)
+        if q_now is None:
+            q_now = q_arm
+        q_next = self.ik(p_next, pose + self.period * base[3:6], q_now)
+        if q_next is None:
+            q_next = q_now + step
+        return self.torque(t, q_arm, v_arm, base, q_now, q_next)
+
     def ik(self, p: NDArray, pose: NDArray, q_ref: NDArray) -> NDArray | None:
         try:
             return self.robot.ik(p, base=pose, q_ref=q_ref)
@@ -414,16 +429,8 @@ class QPolicyArm:
             return np.asarray(mdp.torque(k, s, a), dtype=float)
         p_now, p_next = self.smoothed_path(k, s)
         self._past[k] = mdp.ee[k, s]  # the last visit of step k counts
-        T = self._T
-        pose = base[:3]
-        q_now = self._ramp.ik(p_now, pose, q_arm)
-        if q_now is None:
-            q_now = q_arm
-        q_next = self._ramp.ik(p_next, pose + T * base[3:6], q_now)
-        if q_next is None:
-            s_next = s + int(mdp.offsets[a])
-            q_next = q_now + (mdp.angles[s_next] - mdp.angles[s])
-        return self._ramp.torque(t, q_arm, v_arm, base, q_now, q_next)
+        step = mdp.angles[s + int(mdp.offsets[a])] - mdp.angles[s]
+        return self._ramp.toward_points(t, q_arm, v_arm, base, p_now, p_next, step)
 
 
 def train_rl_controller(robot: AerialManipulator, target: Target, base: BaseTrajectory,

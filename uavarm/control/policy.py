@@ -218,14 +218,8 @@ class JointMotion:
         k1 = min(k + 1, plan.pose.shape[0] - 1)
         p_now = r.body_to_world(plan.pose[k], r.ee_in_body(q_plan))
         p_next = r.body_to_world(plan.pose[k1], r.ee_in_body(q_plan_next))
-        pose = base[:3]
-        q_now = self._ramp.ik(p_now, pose, q_arm)
-        if q_now is None:
-            q_now = q_arm
-        q_next = self._ramp.ik(p_next, pose + T * base[3:6], q_now)
-        if q_next is None:
-            q_next = q_now + (q_plan_next - q_plan)
-        return self._ramp.torque(t, q_arm, v_arm, base, q_now, q_next)
+        return self._ramp.toward_points(t, q_arm, v_arm, base, p_now, p_next,
+                                        q_plan_next - q_plan)
 
 
 def _action_index(action, n: int) -> int:
