@@ -172,7 +172,14 @@ class Viewer:
                 time.sleep(delay)
 
     def close(self) -> None:
-        """Stop the bridge's loop (the thread is a daemon)."""
+        """Stop the bridge's loop, then drop every ZeroMQ socket without lingering: a socket
+        left open (or a message left unsent) makes ZeroMQ's context wait for ever when the
+        process exits."""
         loop = getattr(self.bridge, "ioloop", None)
         if loop is not None:
             loop.add_callback(loop.stop)
+            self._thread.join(5.0)
+        contexts = {id(c): c for c in (getattr(self.viz.viewer.window, "context", None),
+                                       getattr(self.bridge, "context", None)) if c is not None}
+        for ctx in contexts.values():
+            ctx.destroy(linger=0)
