@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 from collections.abc import Sequence
 from dataclasses import replace
@@ -750,8 +751,29 @@ def cmd_view(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         pass
     finally:
-        viewer.close()
+        import threading
+
+        # bounded: meshcat's tornado loop and ZeroMQ sockets live in threads of their own
+        closer = threading.Thread(target=viewer.close, daemon=True, name="viewer-close")
+        closer.start()
+        closer.join(5.0)
+    _EXIT_NOW["view"] = True  # the console script ends the process without waiting for them
     return 0
+
+
+#: Set by a verb whose library threads may hold the interpreter's exit (``view``): the
+#: console script then ends the process at once, after its output is flushed (:func:`run`).
+_EXIT_NOW: dict[str, bool] = {}
+
+
+def run() -> None:
+    """The ``uavarm`` console script: :func:`main`, then exit with its code."""
+    code = main()
+    if _EXIT_NOW:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    sys.exit(code)
 
 
 def pin_neutral_pose(robot):
@@ -1144,4 +1166,4 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    run()
