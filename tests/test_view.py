@@ -93,13 +93,18 @@ def test_viewer_renders_the_robot_in_chromium(tmp_path):
             browser.close()
         assert orange > 100, f"the arm's links do not show on the canvas ({orange} px)"
     finally:
+        try:  # what the viewer inherited, for the message below
+            masks = [ln.strip() for ln in Path(f"/proc/{proc.pid}/status").read_text().splitlines()
+                     if ln.startswith(("SigBlk", "SigIgn"))]
+        except OSError:
+            masks = []
         proc.send_signal(signal.SIGINT)
         try:
             code = proc.wait(timeout=15)
         except subprocess.TimeoutExpired:
             proc.kill()
             code = proc.wait()
-    assert code == 0, proc.stderr.read()
+    assert code == 0, (masks, proc.stderr.read())
 
 
 def test_port_in_use_is_one_line_and_exit_2(capsys):

@@ -738,6 +738,13 @@ def cmd_view(args: argparse.Namespace) -> int:
 
     with contextlib.redirect_stdout(io.StringIO()):  # meshcat prints its own URL banner
         viewer = Viewer(robot, args.port)
+    import signal
+
+    # "until Ctrl-C" whatever this process inherited: a parent may have left SIGINT ignored
+    # or blocked (both survive exec), and then Ctrl-C would never reach us
+    if hasattr(signal, "pthread_sigmask"):
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     print(f"uavarm view: {robot.name} at {viewer.url} (Ctrl-C to stop)", flush=True)
     end = time.monotonic() + args.seconds if args.seconds else math.inf
     try:
