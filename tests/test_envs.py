@@ -73,7 +73,7 @@ def test_a_torque_replay_is_simulate_s_run():
     arm = ComputedTorqueArm(e.robot, e.target, e.base)
     arm.reset()
     # the env's arm starts at the IK of the first sample; the baseline at its reference[0]
-    ref = simulate(e.robot, e.base, e.target, _StartAt(arm, None), e.plant.settings,
+    ref = simulate(e.robot, e.base, e.target, _StartAt(arm), e.plant.settings,
                    e.disturbance, base_control=e.plant._bctl, seed=_plant_seed(11))
     arm.reset()
     e.reset(seed=11)
@@ -91,7 +91,7 @@ def test_a_torque_replay_is_simulate_s_run():
 class _StartAt:
     """A controller started where the env starts the arm (no initial_arm: the IK)."""
 
-    def __init__(self, inner, q0):
+    def __init__(self, inner):
         self.inner, self.name = inner, inner.name
 
     def reset(self):

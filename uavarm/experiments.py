@@ -435,6 +435,23 @@ COMPARE_CONDITIONS: tuple[tuple[str, str, float, dict[str, Any]], ...] = (
 COMPARE_CONTROLLERS = ("rl", "mpc", "baseline")
 
 
+def condition_setup(scenario: Scenario, condition: str) -> tuple[str, Disturbance]:
+    """The base mode and the disturbance of the compare condition named ``condition`` on
+    ``scenario`` (its ``[disturbance]``, the arm mass scaled by the condition's factor).
+
+    Raises
+    ------
+    SimulationError
+        For a name not among :data:`COMPARE_CONDITIONS`.
+    """
+    named = {c[0]: c for c in COMPARE_CONDITIONS}
+    if condition not in named:
+        raise SimulationError(f"condition {condition!r} is not one of {', '.join(named)}")
+    _, mode, factor, changes = named[condition]
+    d0 = Disturbance.from_spec(scenario.disturbance)
+    return mode, replace(d0, arm_mass_scale=d0.arm_mass_scale * factor, **changes)
+
+
 class _TimedArm:
     """An arm controller whose steps are timed (compute per step)."""
 

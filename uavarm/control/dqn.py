@@ -191,6 +191,7 @@ class DqnRun:
     curve: dict[str, list]
     evaluation: dict[str, dict[str, Any]]  # condition -> closed-loop figures
     out: Path
+    eval_seconds: float = 0.0  # [s] of the greedy evaluations during this run
 
     def figures(self) -> dict[str, Any]:
         ev = self.evaluation.get("free") or next(iter(self.evaluation.values()), None)
@@ -216,7 +217,7 @@ class DqnRun:
             "dp_avg_reward": None, "return_gap_pct": None, "gap_to_dp_pct": None,
             "initial_q": None, "episodes_to_5pct": None, "episodes_to_1pct": None,
             "eval_every": self.settings.eval_every,
-            "eval_seconds": (self.curve.get("eval_seconds") or [0.0])[0],
+            "eval_seconds": self.eval_seconds,
             "learning_curve": self.curve,
             "closed_loop": self.evaluation,
         }
@@ -319,7 +320,7 @@ def train_dqn(scenario, base, out: Path, settings: DqnSettings | None = None, se
             if s.eval_every and steps % s.eval_every < s.n_envs:
                 t_eval = time.perf_counter()
                 fig = evaluator.run(model, "prescribed", 0)
-                curve.setdefault("eval_seconds", [0.0])[0] += time.perf_counter() - t_eval
+                evaluator.seconds += time.perf_counter() - t_eval
                 curve["env_steps"].append(int(steps))
                 curve["accuracy_pct"].append(fig["metrics"]["accuracy_pct"])
                 curve["avg_reward"].append(fig["metrics"]["avg_reward"])
@@ -357,7 +358,7 @@ def train_dqn(scenario, base, out: Path, settings: DqnSettings | None = None, se
     venv.close()
     return DqnRun(model=model, settings=s, seed=seed, env_steps=int(model.num_timesteps),
                   updates=int(model._n_updates), episodes=episodes, train_seconds=train_seconds,
-                  curve=curve, evaluation=evaluation, out=out)
+                  curve=curve, evaluation=evaluation, out=out, eval_seconds=evaluator.seconds)
 
 
 class _Evaluator:
@@ -365,6 +366,7 @@ class _Evaluator:
 
     def __init__(self, scenario, base, s: DqnSettings, scale) -> None:
         self.scenario, self.base, self.s, self.scale = scenario, base, s, scale
+        self.seconds = 0.0  # [s] spent in the greedy evaluations during training
 
     def run(self, model, condition: str, seed: int) -> dict[str, Any]:
         from uavarm.experiments import track_scenario
@@ -373,21 +375,14 @@ class _Evaluator:
         res = _track(self.scenario, self.base, arm, condition, seed, track_scenario)
         f = res.sim.figures()
         return {"condition": condition, "seed": seed, "completed": f["completed"],
-                "metrics": res.sim.metrics.as_dict() | {"accuracy_pct":
-                                                        res.sim.metrics.accuracy_pct},
+                "metrics": res.sim.metrics.as_dict(),
                 "max_abs_tau_Nm": f["max_abs_tau_Nm"], "events": f["events"]}
 
 
 def _track(scenario, base, arm, condition, seed, track_scenario):
-    from dataclasses import replace
+    from uavarm.experiments import condition_setup, sim_settings
 
-    from uavarm.disturbance import Disturbance
-    from uavarm.experiments import COMPARE_CONDITIONS, sim_settings
-
-    cond = {c[0]: c for c in COMPARE_CONDITIONS}[condition]
-    _, mode, factor, changes = cond
-    d0 = Disturbance.from_spec(scenario.disturbance)
-    d = replace(d0, arm_mass_scale=d0.arm_mass_scale * factor, **changes)
+    mode, d = condition_setup(scenario, condition)
     return track_scenario(scenario, base, seed=seed, disturbance=d,
                           settings=sim_settings(scenario, base_mode=mode), arm_controller=arm)
 

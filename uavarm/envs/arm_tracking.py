@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import math
 import os
-from dataclasses import replace
 from typing import Any
 
 import gymnasium as gym
@@ -52,7 +51,7 @@ from uavarm.control.policy import (
 from uavarm.control.thrust import BaseController, BaseGains
 from uavarm.disturbance import Disturbance, scale_arm_mass
 from uavarm.errors import SimulationError, UavarmError
-from uavarm.experiments import COMPARE_CONDITIONS, sim_settings
+from uavarm.experiments import COMPARE_CONDITIONS, condition_setup, sim_settings
 from uavarm.metrics import step_reward
 from uavarm.scenario import Scenario, load_scenario, scenario_for_robot, with_robot
 from uavarm.sim import Plant, check_base_trajectory
@@ -129,10 +128,9 @@ class ArmTrackingEnv(gym.Env):
         if render_mode not in (None, *self.metadata["render_modes"]):
             raise SimulationError(f"render_mode {render_mode!r} is not None or 'rgb_array'")
         sc = _scenario_of(scenario, urdf, lock)
-        _, mode, factor, changes = COMPARE_CONDITIONS[CONDITIONS.index(condition)]
-        base_d = Disturbance.from_spec(sc.disturbance)
-        d = disturbance if disturbance is not None else replace(
-            base_d, arm_mass_scale=base_d.arm_mass_scale * factor, **changes)
+        mode, d = condition_setup(sc, condition)
+        if disturbance is not None:
+            d = disturbance
         robot = scale_arm_mass(sc.load_robot(), d.arm_mass_scale)
         target = sc.build_target()
         if base is None:
