@@ -25,6 +25,7 @@ from planners.errors import (
 from uavarm import limits
 from uavarm.control import ARM_CONTROLLERS, TRACK_CONTROLLERS
 from uavarm.errors import UavarmError
+from uavarm.studies.runner import StudyInterrupted
 
 EXIT_USAGE = 2
 
@@ -441,18 +442,23 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     from uavarm.control.qlearning.sweep import MODES, format_table, run_sweep
 
     mode = "ours" if args.ours else args.mode
+    study = _study_options(args)
     scenario, _robot, _target, base = _learning_inputs(args)
     try:
         result = run_sweep(scenario, base, seeds=args.seeds, workers=args.workers,
                            episodes=args.episodes, modes=MODES if mode == "both" else (mode,),
                            initial_q=args.initial_q, eval_every=args.eval_every,
-                           progress=sys.stderr.isatty() and not args.json and not args.quiet)
+                           say=lambda line: _say(args, line), **study)
     except USER_ERRORS:
         raise
     except Exception as exc:  # a cell that could not run: the study is incomplete
         print(f"uavarm: error: Table I incomplete, a cell failed: {type(exc).__name__}: "
               f"{_one_line(exc)}", file=sys.stderr)
         return 1
+    if study["out"] is not None:
+        from uavarm._io import write_text_atomic
+
+        write_text_atomic(study["out"] / "table.json", dumps(result.as_dict()) + "\n")
     if args.json:
         print(dumps(result.as_dict()))
     else:
@@ -591,6 +597,37 @@ def _run_out(args: argparse.Namespace) -> Path | None:
     return check_output_dir(args.out, owns=RUN_FILES)
 
 
+def _study_arguments(p: argparse.ArgumentParser, what: str) -> None:
+    """--backend, --address, --out and --resume of a study verb."""
+    p.add_argument("--backend", choices=("local", "ray"), default="local",
+                   help="local: --workers processes on this machine (default); ray: one Ray "
+                        "task per cell (the extra ray), on --address or a Ray instance "
+                        "started here on --workers CPUs")
+    p.add_argument("--address", metavar="HOST:PORT",
+                   help="with --backend ray: join the Ray cluster whose head node was started "
+                        "with 'ray start --head' (HOST:PORT of its GCS, e.g. 10.0.0.5:6379, or "
+                        "auto); an address that does not answer within 5 s is refused")
+    p.add_argument("--out", metavar="DIR",
+                   help=f"the study's directory: each finished cell is written there as it "
+                        f"completes (cells/KEY.json), {what}; a directory of another study is "
+                        f"refused")
+    p.add_argument("--resume", action="store_true",
+                   help="go on with the study in --out: its finished cells are read, not run "
+                        "again")
+
+
+def _study_options(args: argparse.Namespace) -> dict[str, Any]:
+    """run_study's keyword arguments from a study verb's options, checked before any work."""
+    from uavarm.studies import check_backend
+
+    if args.resume and not args.out:
+        raise UavarmError("--resume needs --out DIR, the study's directory")
+    check_backend(args.backend, args.address)
+    return {"backend": args.backend, "address": args.address, "resume": args.resume,
+            "out": Path(args.out) if args.out else None,
+            "progress": sys.stderr.isatty() and not args.json and not args.quiet}
+
+
 def _track_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("scenario", nargs="?", default=None,
                    help="scenario file or embedded name (default: default)")
@@ -655,28 +692,19 @@ def cmd_compare(args: argparse.Namespace) -> int:
                  for n in variant_names()]
     if args.allow_no_hover:
         tasks = [(replace(sc, uav=replace(sc.uav, allow_no_hover=True)), u) for sc, u in tasks]
-    out = _run_out(args)
-    import contextlib
+    study = _study_options(args)
+    results = run_comparison(tasks, seeds=args.seeds, workers=args.workers,
+                             episodes=1500 if args.quick else None,
+                             duration=3.0 if args.quick else None,
+                             say=lambda line: _say(args, line), replan=args.replan,
+                             agents=args.agent, **study)
+    if study["out"] is not None:
+        from uavarm._io import write_text_atomic
 
-    from uavarm.artifacts import RUN_FILES, staged_dir
-
-    with staged_dir(out, owns=RUN_FILES) if out is not None else \
-            contextlib.nullcontext() as tmp:
-        results = run_comparison(tasks, seeds=args.seeds, workers=args.workers,
-                                 episodes=1500 if args.quick else None,
-                                 duration=3.0 if args.quick else None,
-                                 say=lambda line: _say(args, line), replan=args.replan,
-                                 out=tmp, agents=args.agent)
-        if tmp is not None:
-            from uavarm.artifacts import dumps as _dumps
-
-            (tmp / "summary.json").write_text(_dumps({"scenario": scenario.name,
-                                                      "seeds": args.seeds,
-                                                      "results": results}) + "\n",
-                                              encoding="utf-8")
-    if out is not None:
-        _say(args, f"wrote {out}/ (one NAME.csv, NAME_events.csv, NAME.json per run; "
-                   f"summary.json)")
+        write_text_atomic(study["out"] / "summary.json", dumps(
+            {"scenario": scenario.name, "seeds": args.seeds, "results": results}) + "\n")
+        _say(args, f"wrote {study['out']}/ (cells/, runs/: NAME.csv, NAME_events.csv, "
+                   f"NAME.json per run; summary.json)")
     if args.json:
         print(dumps({"scenario": scenario.name, "seeds": args.seeds, "results": results}))
     else:
@@ -975,6 +1003,7 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--eval-every", type=_episodes, metavar="N",
                     help="evaluate the greedy policy every N episodes (default: episodes / 100)")
     sw.add_argument("--base", metavar="CSV", help="base trajectory CSV instead of planning one")
+    _study_arguments(sw, "one per run (a cell of a mode with one seed)")
     _replan_argument(sw)
     sw.add_argument("--json", action="store_true", help="print the rows as JSON")
     sw.add_argument("--quiet", action="store_true", help="no progress on stderr")
@@ -1036,10 +1065,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="trained dqn agents: DIR/<variant>/dqn.zip (default: those shipped in "
                          "uavarm/agents; a variant with none, or without the extra deep, has no "
                          "dqn row and the table says why)")
-    cp.add_argument("--out", metavar="DIR",
-                    help="write every run into DIR (VARIANT_sSEED_CONTROLLER_CONDITION.csv, "
-                         "_events.csv and .json) and the rows as summary.json (an existing DIR "
-                         "is replaced only if uavarm wrote it)")
+    _study_arguments(cp, "every run under runs/ (VARIANT_sSEED_CONTROLLER_CONDITION.csv, "
+                         "_events.csv and .json) and the rows as summary.json")
     _replan_argument(cp)
     cp.add_argument("--json", action="store_true", help="print the rows as JSON")
     cp.add_argument("--quiet", action="store_true", help="no progress on stderr")
@@ -1164,6 +1191,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return exc.code if isinstance(exc.code, int) else EXIT_USAGE
     try:
         return args.func(args)
+    except StudyInterrupted as exc:  # the finished cells are kept: not the user's error
+        print(f"uavarm: {exc}", file=sys.stderr)
+        return 130
     except USER_ERRORS as exc:
         print(f"uavarm: error: {_one_line(exc)}", file=sys.stderr)
         return EXIT_USAGE

@@ -546,106 +546,187 @@ def compare_controllers(scenario: Scenario, base: BaseTrajectory, *,
     return rows
 
 
-def _compare_job(payload: tuple) -> dict[str, Any]:
-    """One URDF variant: plan the scenario with it, then :func:`compare_controllers` per seed
-    (runs in a worker process).
+@dataclass(frozen=True)
+class CompareCell:
+    """One cell of a comparison: a URDF variant on a scenario, with one seed.
+
+    ``urdf`` is the variant's file; with ``urdf_text`` (a generated variant) it is only the
+    variant's name, and the cell writes the text to a file of its own. ``conditions`` names
+    some of :data:`COMPARE_CONDITIONS` (None: all); ``keep_runs`` returns every run's files
+    (``runs/VARIANT_sSEED_CONTROLLER_CONDITION.csv``, ``_events.csv``, ``.json``)."""
+
+    scenario: Scenario
+    urdf: str
+    seed: int
+    episodes: int | None = None
+    duration: float | None = None  # [s] of each run (None: the target's)
+    agents: str | None = None
+    replan: bool = False
+    keep_runs: bool = False
+    urdf_text: str | None = None
+    conditions: tuple[str, ...] | None = None
+
+    @property
+    def variant(self) -> str:
+        return self.urdf if self.urdf_text is not None else Path(self.urdf).stem
+
+    def inputs(self) -> dict[str, Any]:
+        """What fixes the cell's result, as JSON (the study's digest)."""
+        from uavarm.studies.inputs import file_digest, scenario_digest, text_digest
+
+        urdf = text_digest(self.urdf_text) if self.urdf_text is not None else \
+            file_digest(self.urdf)
+        agent = None
+        if self.agents is not None or self.urdf_text is None:
+            from uavarm.control.dqn import find_agent
+
+            found = find_agent(self.variant, self.agents)
+            agent = file_digest(Path(found) / "dqn.zip") if found is not None and \
+                (Path(found) / "dqn.zip").is_file() else None
+        return {"variant": self.variant, "seed": self.seed, "scenario": self.scenario.name,
+                "scenario_sha256": scenario_digest(self.scenario), "urdf_sha256": urdf,
+                "agent_sha256": agent, "episodes": self.episodes, "duration_s": self.duration,
+                "replan": self.replan, "keep_runs": self.keep_runs,
+                "conditions": list(self.conditions) if self.conditions else None}
+
+
+def compare_cell(cell: CompareCell):
+    """Plan the scenario with the cell's variant, then :func:`compare_controllers` with its
+    seed: a :class:`uavarm.studies.CellOutput` whose result is ``{"variant", "scenario", "seed",
+    "rows", "error", "base", "notes"}`` (and the runs' files when ``keep_runs``).
 
     A variant that cannot plan the task itself (its feasible region is empty, or no flyable
     plan is found) is run on the plan of the scenario's own robot when that keeps the target
     within the variant's reach: the same base motion for both, as in the instability study. The
-    result says which plan was flown (``base``) and why."""
-    scenario, urdf, seeds, episodes, duration, *more = payload
-    # (agents, replan, folder for the runs) when given
-    agents, replan, out = (*more, None, False, None)[:3]
+    result says which plan was flown (``base``) and why. An error of the variant's own making
+    (a URDF that does not load, no plan at all) is the result's ``error``, not a failed cell."""
+    import tempfile
+
     from uavarm.control.dqn import DEEP_HINT, deep_available, find_agent
     from uavarm.errors import UavarmError
     from uavarm.plan_cache import planned_trajectory
+    from uavarm.studies.runner import CellOutput
 
-    sc = replace(scenario, robot=str(urdf))
-    variant = Path(urdf).stem
+    variant, agents = cell.variant, cell.agents
+    conditions = COMPARE_CONDITIONS if cell.conditions is None else \
+        tuple(c for c in COMPARE_CONDITIONS if c[0] in cell.conditions)
     controllers, notes = COMPARE_CONTROLLERS, []
     if find_agent(variant, agents) is None:
-        notes.append(f"dqn: no trained agent for {variant}"
-                     + (f" in {agents}" if agents else ""))
+        notes.append(f"dqn: no trained agent for {variant}" + (f" in {agents}" if agents else ""))
     elif not deep_available():
         notes.append(f"dqn: {DEEP_HINT}")
     else:
         controllers = (*COMPARE_CONTROLLERS, "dqn")
-    try:
+    head = {"variant": variant, "scenario": cell.scenario.name, "seed": cell.seed}
+    files: dict[str, bytes] = {}
+    with tempfile.TemporaryDirectory(prefix="uavarm-cell-") as tmp:
+        urdf = cell.urdf
+        if cell.urdf_text is not None:
+            urdf = str(Path(tmp) / f"{variant}.urdf")
+            Path(urdf).write_text(cell.urdf_text, encoding="utf-8")
+        sc = replace(cell.scenario, robot=str(urdf))  # planned with the scenario's seed
         try:
-            base, source = planned_trajectory(sc, replan=replan)[0], "its own plan"
-        except UavarmError as own:
             try:
-                base = planned_trajectory(scenario, replan=replan)[0]
-                check_base_trajectory(sc.load_robot(), sc.build_target(), base,
-                                      f"the {Path(scenario.robot).stem} plan")
-            except (UavarmError, SimulationError):
-                raise own from None
-            source = f"the {Path(scenario.robot).stem} plan (its own failed: {own})"
-        rows = []
-        for s in range(seeds):
-            sims: dict[tuple[str, str], SimResult] | None = {} if out is not None else None
-            for r in compare_controllers(sc, base, controllers=controllers, seed=sc.seed + s,
-                                         episodes=episodes, duration=duration, agents=agents,
-                                         keep=sims):
-                rows.append({"variant": variant, "seed": sc.seed + s, **r})
-            if out is not None:
+                base, source = planned_trajectory(sc, replan=cell.replan)[0], "its own plan"
+            except UavarmError as own:
+                try:
+                    base = planned_trajectory(cell.scenario, replan=cell.replan)[0]
+                    check_base_trajectory(sc.load_robot(), sc.build_target(), base,
+                                          f"the {Path(cell.scenario.robot).stem} plan")
+                except (UavarmError, SimulationError):
+                    raise own from None
+                source = f"the {Path(cell.scenario.robot).stem} plan (its own failed: {own})"
+            sims: dict[tuple[str, str], SimResult] | None = {} if cell.keep_runs else None
+            rows = [{"variant": variant, "seed": cell.seed, **r}
+                    for r in compare_controllers(sc, base, controllers=controllers,
+                                                 conditions=conditions, seed=cell.seed,
+                                                 episodes=cell.episodes,
+                                                 duration=cell.duration, agents=agents,
+                                                 keep=sims)]
+            if sims:
                 from uavarm._io import safe_stem
                 from uavarm.artifacts import run_meta, write_run_files
 
+                folder = Path(tmp) / "runs"
+                folder.mkdir()
                 for (ctl, cond), sim in sims.items():
-                    name = safe_stem(f"{variant}_s{sc.seed + s}_{ctl}_{cond}")
-                    write_run_files(Path(out), name, sim, run_meta(
-                        sc, sim, variant=variant, seed=sc.seed + s, controller=ctl,
+                    name = safe_stem(f"{variant}_s{cell.seed}_{ctl}_{cond}")
+                    write_run_files(folder, name, sim, run_meta(
+                        sc, sim, variant=variant, seed=cell.seed, controller=ctl,
                         condition=cond))
-        return {"variant": variant, "scenario": scenario.name, "rows": rows, "error": None,
-                "base": source, "notes": notes}
-    except (UavarmError, SimulationError, ValueError) as exc:
-        return {"variant": variant, "scenario": scenario.name, "rows": [],
-                "error": f"{type(exc).__name__}: {exc}", "base": None, "notes": notes}
+                files = {f"runs/{f.name}": f.read_bytes() for f in sorted(folder.iterdir())}
+            result = {**head, "rows": rows, "error": None, "base": source, "notes": notes}
+        except (UavarmError, SimulationError, ValueError) as exc:
+            result = {**head, "rows": [], "error": f"{type(exc).__name__}: {exc}",
+                      "base": None, "notes": notes}
+    return CellOutput(result, files)
 
 
-def _compare_worker(payload: tuple) -> dict[str, Any]:
-    """:func:`_compare_job` in a pool worker, which then shuts its spare planning process down
-    (a worker holding a child process would never exit)."""
-    from planners.ompl_planner import close_spare_process
+def comparison_study(cells: list[CompareCell], kind: str = "compare"):
+    """The :class:`uavarm.studies.Study` of ``cells``: keys ``VARIANT_sSEED``."""
+    from uavarm._io import safe_stem
+    from uavarm.studies import Cell, Study
 
-    try:
-        return _compare_job(payload)
-    finally:
-        close_spare_process()
+    return Study(kind, {"cells": len(cells)},
+                 tuple(Cell(safe_stem(f"{c.variant}_s{c.seed}"), compare_cell, (c,), c.inputs())
+                       for c in cells))
+
+
+def merge_seeds(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """One result per variant (in the order first seen): the rows of all its seeds, the first
+    error, the plan flown and the notes."""
+    merged: dict[str, dict[str, Any]] = {}
+    for r in results:
+        m = merged.setdefault(r["variant"], {"variant": r["variant"], "scenario": r["scenario"],
+                                             "rows": [], "error": None, "base": r["base"],
+                                             "notes": list(r["notes"])})
+        m["rows"] += r["rows"]
+        m["error"] = m["error"] or r["error"]
+        m["base"] = m["base"] or r["base"]
+    return list(merged.values())
 
 
 def run_comparison(tasks: list[tuple[Scenario, Path]], *, seeds: int = 1, workers: int = 2,
                    episodes: int | None = None, duration: float | None = None,
                    say=lambda line: None, agents: str | os.PathLike | None = None,
-                   replan: bool = False, out: Path | None = None) -> list[dict[str, Any]]:
-    """:func:`compare_controllers` on every (scenario, URDF) task, each URDF planned with its
-    own arm on its scenario (or its cached plan, unless ``replan``), in ``workers`` spawned
-    processes; one result per task with its rows or its error. With ``out`` (a folder that
-    exists), every run is written there (:func:`uavarm.artifacts.write_run_files`)."""
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor, as_completed
+                   replan: bool = False, out: Path | None = None, backend: str = "local",
+                   address: str | None = None, resume: bool = False, progress: bool = False
+                   ) -> list[dict[str, Any]]:
+    """:func:`compare_controllers` on every (scenario, URDF) task and seed, each URDF planned
+    with its own arm on its scenario (or its cached plan, unless ``replan``): a study of one
+    cell per variant and seed (:func:`compare_cell`) on ``backend``
+    (:func:`uavarm.studies.run_study`); one result per task with its rows or its error.
 
-    urdfs = [u for _, u in tasks]
+    With ``out``, the study's directory: each finished cell, and every run's files under
+    ``runs/``; ``resume`` goes on from the cells it holds.
+
+    A cell that failed (it raised, or its worker died more often than the retries allow) is
+    its variant's ``error``, with the cell's key; the other cells' rows stay.
+
+    Raises
+    ------
+    uavarm.studies.StudyError, uavarm.studies.StudyInterrupted
+        As :func:`uavarm.studies.run_study`.
+    """
+    from uavarm.studies import run_study
+
     agents = None if agents is None else str(Path(agents).resolve())
-    jobs = [(sc, Path(u).resolve(), seeds, episodes, duration, agents, replan, out)
-            for sc, u in tasks]
-    out: list[dict[str, Any]] = []
-    if workers <= 1:
-        for k, job in enumerate(jobs, start=1):
-            out.append(_compare_job(job))
-            say(f"[{k}/{len(jobs)}] {out[-1]['variant']}")
-        return out
-    ctx = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-        futures = [pool.submit(_compare_worker, job) for job in jobs]
-        for k, fut in enumerate(as_completed(futures), start=1):
-            out.append(fut.result())
-            say(f"[{k}/{len(jobs)}] {out[-1]['variant']}"
-                + (f": {out[-1]['error']}" if out[-1]["error"] else ""))
-    order = {Path(u).stem: i for i, u in enumerate(urdfs)}
-    return sorted(out, key=lambda r: order[r["variant"]])
+    cells = [CompareCell(sc, str(Path(u).resolve()), sc.seed + s, episodes, duration, agents,
+                         replan, out is not None)
+             for sc, u in tasks for s in range(seeds)]
+    study = comparison_study(cells)
+    done = run_study(study, backend=backend, workers=workers, address=address, out=out,
+                     resume=resume, progress=progress, say=say)
+    failed = {f.key: f for f in done.failures}
+    results = []
+    for c in study.cells:
+        if c.key in done.results:
+            results.append(done.results[c.key])
+        elif c.key in failed:
+            results.append({"variant": c.inputs["variant"], "scenario": c.inputs["scenario"],
+                            "seed": c.inputs["seed"], "rows": [], "base": None, "notes": [],
+                            "error": f"cell {c.key} failed: {failed[c.key].error}"})
+    return merge_seeds(results)
 
 
 def format_comparison(results: list[dict[str, Any]]) -> str:

@@ -8,14 +8,14 @@ from uavarm.studies.runner import (
     CellOutput,
     Study,
     StudyError,
+    StudyIncomplete,
     StudyInterrupted,
     StudyResult,
     check_address,
     check_backend,
-    file_digest,
     run_study,
 )
 
 __all__ = ["BACKENDS", "Cell", "CellFailure", "CellOutput", "Study", "StudyError",
-           "StudyInterrupted", "StudyResult", "check_address", "check_backend", "file_digest",
+           "StudyIncomplete", "StudyInterrupted", "StudyResult", "check_address", "check_backend",
            "run_study"]

@@ -61,6 +61,15 @@ class StudyInterrupted(UavarmError):
         self.done, self.total = done, total
 
 
+class StudyIncomplete(RuntimeError):
+    """Some cells failed; ``result`` holds the others and the failures (inputs and error)."""
+
+    def __init__(self, result: StudyResult) -> None:
+        lines = "; ".join(f.line() for f in result.failures)
+        super().__init__(f"{len(result.failures)} of {result.total} cells failed: {lines}")
+        self.result = result
+
+
 @dataclass(frozen=True)
 class CellOutput:
     """What a cell may return besides its result: files to write into the study's directory,
@@ -160,17 +169,12 @@ def _plain(value: Any) -> Any:
 
 def canonical(data: Any) -> str:
     """Compact JSON with sorted keys (what digests are taken of)."""
-    return json.dumps(_plain(data), sort_keys=True, separators=(",", ":"))
+    return json.dumps(_plain(data), sort_keys=True, separators=(",", ":"), default=str)
 
 
 def to_json(data: Any) -> str:
     """The text of a cell file: exact floats (NaN and infinities kept, as Python reads them)."""
     return json.dumps(_plain(data), indent=1, allow_nan=True)
-
-
-def file_digest(path: str | os.PathLike[str]) -> str:
-    """The hex SHA-256 of a file's bytes (a robot's URDF in a study's inputs)."""
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
 # ---------------------------------------------------------------- the work, in any process

@@ -235,6 +235,12 @@ class LearningCurve:
         """Plain-data copy (JSON-ready)."""
         return {f: getattr(self, f).tolist() for f in self.FIELDS}
 
+    @classmethod
+    def from_dict(cls, data: dict[str, list]) -> LearningCurve:
+        """The curve of :meth:`as_dict`'s data."""
+        return cls(np.asarray(data["episode"], dtype=np.int64),
+                   *(np.asarray(data[f], dtype=float) for f in cls.FIELDS[1:]))
+
 
 @dataclass(frozen=True, eq=False)
 class CurveBand:

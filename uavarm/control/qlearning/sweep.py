@@ -21,9 +21,8 @@ what the cell changes and, where it changes nothing, why (from the MDP and its o
 from __future__ import annotations
 
 import math
-import multiprocessing
-import sys
-from concurrent.futures import ProcessPoolExecutor
+import os
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -168,14 +167,17 @@ class SweepResult:
         return {"rows": [r.as_dict() for r in self.rows]}
 
 
-_CACHE: dict[tuple, Any] = {}  # per process: the MDP of one bins count, its DP optima
+#: Per process, a cache and nothing more: the MDP of one (scenario, base, bins), its DP optima
+#: by discount. A cell gives the same result with it or without it.
+_CACHE: dict[Any, Any] = {}
 
 
 def _mdp_and_dp(scenario: Scenario, base: BaseTrajectory, bins: int, discount: float):
     from uavarm.control.qlearning.mdp import MdpSpec, build_mdp, solve_dp
     from uavarm.control.qlearning.rollout import rollout_policy
+    from uavarm.studies.inputs import scenario_digest, trajectory_digest
 
-    key = (scenario.source, scenario.name, bins)
+    key = (scenario_digest(scenario), trajectory_digest(base), bins)
     if _CACHE.get("key") != key:
         _CACHE.clear()
         robot = scenario.load_robot()
@@ -189,12 +191,36 @@ def _mdp_and_dp(scenario: Scenario, base: BaseTrajectory, bins: int, discount: f
     return mdp, *_CACHE["dp"][discount]
 
 
-def _job(payload: tuple) -> dict[str, Any]:
+@dataclass(frozen=True)
+class TableOneRun:
+    """One run of Table I: a cell of a mode, with one seed (a cell of the sweep's study)."""
+
+    scenario: Scenario
+    base: BaseTrajectory
+    mode: str  # "paper" or "ours"
+    cell: str  # the SweepCell's name
+    bins: int  # angle bins per joint
+    seed: int
+    settings: dict[str, Any]  # LearnSettings keyword arguments
+
+    def inputs(self) -> dict[str, Any]:
+        from uavarm.studies.inputs import scenario_digest, trajectory_digest
+
+        return {"mode": self.mode, "cell": self.cell, "bins": self.bins, "seed": self.seed,
+                "settings": self.settings, "scenario": self.scenario.name,
+                "scenario_sha256": scenario_digest(self.scenario),
+                "base_sha256": trajectory_digest(self.base)}
+
+
+def table_one_run(run: TableOneRun) -> dict[str, Any]:
+    """Learn the run's cell with its seed; the greedy policy's figures, the DP optimum's and the
+    learning curve (JSON-ready)."""
     from uavarm.control.qlearning.learn import train
     from uavarm.control.qlearning.rollout import rollout_q
 
-    scenario, base, mode, cell, bins, seed, learn_kw = payload
-    settings = LearnSettings(**learn_kw)
+    scenario, base, mode, cell, bins, seed = (run.scenario, run.base, run.mode, run.cell,
+                                              run.bins, run.seed)
+    settings = LearnSettings(**run.settings)
     mdp, dp, dp_roll = _mdp_and_dp(scenario, base, bins, settings.discount)
     result = train(mdp, settings, seed)
     greedy = rollout_q(mdp, result.q, settings.discount)
@@ -207,7 +233,7 @@ def _job(payload: tuple) -> dict[str, Any]:
             "to5": curve.episodes_within(5.0, best), "to1": curve.episodes_within(1.0, best),
             "dp_return": best, "dp_rmse_m": dp_roll.metrics.rmse_m,
             "dp_avg_reward": dp_roll.metrics.avg_reward, "dp_states": dp_roll.states.tolist(),
-            "curve": curve, "train_seconds": result.train_seconds}
+            "curve": curve.as_dict(), "train_seconds": result.train_seconds}
 
 
 def _median_episodes(values: list[int | None]) -> int | None:
@@ -239,7 +265,9 @@ def mode_settings(scenario: Scenario, mode: str, episodes: int | None = None,
 def run_sweep(scenario: Scenario, base: BaseTrajectory, *, seeds: int = 5, workers: int = 2,
               episodes: int | None = None, modes: tuple[str, ...] = MODES,
               initial_q: str | None = None, eval_every: int | None = None,
-              progress: bool = False) -> SweepResult:
+              progress: bool = False, backend: str = "local", address: str | None = None,
+              out: str | os.PathLike[str] | None = None, resume: bool = False,
+              say: Callable[[str], Any] = lambda line: None) -> SweepResult:
     """Run Table I on ``scenario`` with the base trajectory ``base``, in each of ``modes``.
 
     Parameters
@@ -248,6 +276,9 @@ def run_sweep(scenario: Scenario, base: BaseTrajectory, *, seeds: int = 5, worke
         Seeds per cell (>= 1; the issue asks for >= 5).
     workers
         Parallel processes (spawned); 1 runs in this process.
+    backend, address, out, resume, say
+        The study's backend and directory (:func:`uavarm.studies.run_study`): one cell per run
+        (a cell of a mode with one seed), each kept in ``out`` as it completes.
     episodes
         Episodes per run (default: the scenario's).
     modes
@@ -262,6 +293,10 @@ def run_sweep(scenario: Scenario, base: BaseTrajectory, *, seeds: int = 5, worke
         For seeds or workers that are not integers >= 1, an unknown mode, bad overrides, or a
         cell whose tables do not fit the ``[learning]`` memory budget (checked for every cell
         before any run starts; the budget bounds one run, and ``workers`` runs go at once).
+    uavarm.studies.StudyError, uavarm.studies.StudyInterrupted
+        As :func:`uavarm.studies.run_study`.
+    uavarm.studies.StudyIncomplete
+        When a run failed (the others are kept in ``out``).
     """
     for what, v in (("seeds", seeds), ("workers", workers)):
         if isinstance(v, bool) or not isinstance(v, int) or v < 1:
@@ -286,40 +321,37 @@ def run_sweep(scenario: Scenario, base: BaseTrajectory, *, seeds: int = 5, worke
                 continue  # the mode's baseline already has this value
             plan.append((mode, cell, bins, kw))
             for i in range(seeds):
-                jobs.append((scenario, base, mode, cell.name, bins, scenario.seed + i, kw))
+                jobs.append(TableOneRun(scenario, base, mode, cell.name, bins,
+                                        scenario.seed + i, kw))
     # the baseline's MDP first, then one bins count at a time: a worker keeps one MDP (and its
     # DP optima) and builds another only when the bins change
-    jobs.sort(key=lambda j: (j[4] != scenario.learning.bins, j[4]))
-    results = _run(jobs, workers, seeds, progress)
+    jobs.sort(key=lambda j: (j.bins != scenario.learning.bins, j.bins))
+    results = _run(jobs, workers, progress, backend=backend, address=address, out=out,
+                   resume=resume, say=say)
     return _aggregate(scenario, plan, results)
 
 
-def _run(jobs: list, workers: int, seeds: int, progress: bool) -> list[dict[str, Any]]:
-    bar = None
-    if progress:
-        from tqdm import tqdm
+def sweep_study(jobs: list[TableOneRun]):
+    """The :class:`uavarm.studies.Study` of Table I's runs: keys ``MODE_CELL_bBINS_sSEED``."""
+    from uavarm._io import safe_stem
+    from uavarm.studies import Cell, Study
 
-        bar = tqdm(total=len(jobs), unit="run", file=sys.stderr, desc="Table I", leave=False)
-    results = []
+    return Study("sweep", {"runs": len(jobs)}, tuple(
+        Cell(safe_stem(f"{j.mode}_{j.cell}_b{j.bins}_s{j.seed}".replace(" ", "")),
+             table_one_run, (j,), j.inputs()) for j in jobs))
+
+
+def _run(jobs: list[TableOneRun], workers: int, progress: bool, **study: Any
+         ) -> list[dict[str, Any]]:
+    from uavarm.studies import StudyIncomplete, run_study
+
     try:
-        if workers == 1:
-            for job in jobs:
-                results.append(_job(job))
-                if bar is not None:
-                    bar.update(1)
-        else:
-            ctx = multiprocessing.get_context("spawn")
-            with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-                for res in pool.map(_job, jobs, chunksize=seeds):
-                    results.append(res)
-                    if bar is not None:
-                        bar.update(1)
+        done = run_study(sweep_study(jobs), workers=workers, progress=progress, **study)
     finally:
-        if bar is not None:
-            bar.close()
-        if workers == 1:
-            _CACHE.clear()  # the tables of the last MDP, in this process
-    return results
+        _CACHE.clear()  # the tables of the last MDP, in this process
+    if not done.complete:
+        raise StudyIncomplete(done)
+    return list(done.results.values())
 
 
 def _sd(a: np.ndarray) -> float:
@@ -360,7 +392,7 @@ def _aggregate(scenario: Scenario, plan: list, results: list[dict]) -> SweepResu
             dp_avg_reward=rs[0]["dp_avg_reward"], dp_path_as_baseline=same,
             paper_rmse_m=paper[0], paper_avg_reward=paper[1],
             train_seconds_mean=float(arr["train_seconds"].mean())))
-        curves[(mode, cell.name)] = tuple(r["curve"] for r in rs)
+        curves[(mode, cell.name)] = tuple(LearningCurve.from_dict(r["curve"]) for r in rs)
     base_rows = {r.mode: r for r in rows if r.cell == "baseline"}
     rows = [_with_note(r, base_rows.get(r.mode)) for r in rows]
     return SweepResult(tuple(rows), curves)
