@@ -42,7 +42,7 @@ def test_a_variant_that_cannot_plan_flies_the_scenarios_plan(monkeypatch):
                         lambda sc, base, **kw: flown.append((sc.robot, base)) or [])
     sc = load_scenario()
     urdf = Path(__file__).resolve().parents[1] / "urdf" / "quadrotor_2link_heavy.urdf"
-    res = ex._compare_job((sc, urdf, 1, 10, 1.0, None))
+    res = ex.compare_cell(ex.CompareCell(sc, str(urdf), sc.seed, 10, 1.0)).result
     assert res["error"] is None and res["base"].startswith("the quadrotor_2link plan")
     assert "region" in res["base"] and len(flown) == 1
     assert "flies the quadrotor_2link plan" in format_comparison([res])

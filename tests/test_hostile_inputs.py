@@ -166,8 +166,9 @@ def test_a_3_joint_arm_is_compared(monkeypatch):
     flown = []
     monkeypatch.setattr(ex, "compare_controllers",
                         lambda sc, base, **kw: flown.append(sc.robot) or [])
-    res = ex._compare_job((scenario_for_robot("quadrotor_3link"),
-                           ROOT / "urdf" / "quadrotor_3link.urdf", 1, 10, 1.0, None))
+    sc = scenario_for_robot("quadrotor_3link")
+    res = ex.compare_cell(ex.CompareCell(sc, str(ROOT / "urdf" / "quadrotor_3link.urdf"),
+                                         sc.seed, 10, 1.0)).result
     assert res["error"] is None and [Path(f).stem for f in flown] == ["quadrotor_3link"]
 
 
