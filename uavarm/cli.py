@@ -676,6 +676,8 @@ def cmd_compare(args: argparse.Namespace) -> int:
     from uavarm.robots import find_urdf, urdf_dir, variant_names
     from uavarm.scenario import load_scenario, scenario_for_robot
 
+    if args.family is not None:
+        return _compare_family(args)
     scenario = load_scenario(args.scenario)
     if args.lock:  # held on every robot compared
         scenario = replace(scenario, lock=tuple(sorted(dict(args.lock).items())))
@@ -712,6 +714,64 @@ def cmd_compare(args: argparse.Namespace) -> int:
     failed = [r["variant"] for r in results if r["error"]]
     if failed:  # the table holds the reasons; the exit code says the study is incomplete
         print(f"uavarm: error: {len(failed)} of {len(results)} variants failed: "
+              f"{', '.join(failed)}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _compare_family(args: argparse.Namespace) -> int:
+    """``compare --family SPEC.toml``: the family's study, its table and its figure."""
+    from uavarm import plots
+    from uavarm._io import write_text_atomic
+    from uavarm.artifacts import dumps
+    from uavarm.experiments import CompareCell, run_compare_cells
+    from uavarm.scenario import load_scenario
+    from uavarm.studies.family import family_table, format_family, load_family
+
+    if args.urdf:
+        raise UavarmError("--family and --urdf both name the robots; give one")
+    spec = load_family(args.family)
+    if spec.scenario is not None and args.scenario is not None:
+        raise UavarmError(f"{spec.source} names the scenario {spec.scenario!r}; give no "
+                          f"scenario argument with it")
+    where = spec.scenario
+    if where is not None and not where.isidentifier():
+        where = str((spec.base_dir / where).resolve())
+    scenario = load_scenario(where if where is not None else args.scenario)
+    if args.lock:
+        scenario = replace(scenario, lock=tuple(sorted(dict(args.lock).items())))
+    study = _study_options(args)
+    if study["out"] is None:
+        study["out"] = Path("runs") / "family" / spec.name
+    members = spec.members()
+    agents = None if args.agent is None else str(Path(args.agent).resolve())
+    cells = [CompareCell(scenario, m.name, scenario.seed + s, 1500 if args.quick else None,
+                         3.0 if args.quick else None, agents, args.replan, False,
+                         urdf_text=m.urdf_text, conditions=spec.conditions)
+             for m in members for s in range(args.seeds)]
+    _say(args, f"family {spec.name}: {len(members)} variants x {args.seeds} seed(s) on "
+               f"{scenario.name}, study in {study['out']}/")
+    results = run_compare_cells(cells, kind="family", workers=args.workers,
+                                say=lambda line: _say(args, line), **study)
+    rows = family_table(spec, members, results)
+    out = study["out"]
+    data = {"family": spec.name, "from": spec.base, "scenario": scenario.name,
+            "seeds": args.seeds, "grid": [[k, list(v)] for k, v in spec.grid],
+            "conditions": list(spec.conditions), "rows": rows}
+    write_text_atomic(out / "family.json", dumps(data) + "\n")
+    (out / "urdf").mkdir(exist_ok=True)
+    for m in members:  # the variants themselves, to load again
+        write_text_atomic(out / "urdf" / f"{m.name}.urdf", m.urdf_text)
+    plots.save(plots.family_figure(list(spec.grid), rows, spec.conditions[0]),
+               out / "family.png")
+    if args.json:
+        print(dumps(data))
+    else:
+        print(format_family(spec, rows))
+        _say(args, f"wrote {out}/family.json, family.png, urdf/ and cells/")
+    failed = [r["variant"] for r in results if r["error"]]
+    if failed:
+        print(f"uavarm: error: {len(failed)} of {len(members)} variants failed: "
               f"{', '.join(failed)}", file=sys.stderr)
         return 1
     return 0
@@ -1056,6 +1116,12 @@ def build_parser() -> argparse.ArgumentParser:
                     help="scenario file or embedded name (default: default)")
     cp.add_argument("--urdf", nargs="+", default=None, metavar="FILE",
                     help="URDF files or shipped variant names (default: all in urdf/)")
+    cp.add_argument("--family", metavar="SPEC.toml",
+                    help="a family of generated variants instead: a grid over the parameters "
+                         "of 'uavarm urdf' (e.g. arm lengths x mass scales x mounts); writes "
+                         "one table, family.json and family.png (accuracy and base deviation "
+                         "over the grid, per controller) into --out (default: "
+                         "runs/family/NAME)")
     cp.add_argument("--seeds", type=_seeds, default=1, metavar="K", help="seeds per variant (1)")
     cp.add_argument("--workers", type=_workers, default=2, metavar="N",
                     help="parallel processes (2)")

@@ -708,18 +708,25 @@ def run_comparison(tasks: list[tuple[Scenario, Path]], *, seeds: int = 1, worker
     uavarm.studies.StudyError, uavarm.studies.StudyInterrupted
         As :func:`uavarm.studies.run_study`.
     """
-    from uavarm.studies import run_study
-
     agents = None if agents is None else str(Path(agents).resolve())
     cells = [CompareCell(sc, str(Path(u).resolve()), sc.seed + s, episodes, duration, agents,
                          replan, out is not None)
              for sc, u in tasks for s in range(seeds)]
-    study = comparison_study(cells)
-    done = run_study(study, backend=backend, workers=workers, address=address, out=out,
-                     resume=resume, progress=progress, say=say)
+    return run_compare_cells(cells, workers=workers, say=say, out=out, backend=backend,
+                             address=address, resume=resume, progress=progress)
+
+
+def run_compare_cells(cells: list[CompareCell], *, kind: str = "compare",
+                      **study: Any) -> list[dict[str, Any]]:
+    """Run ``cells`` as one study (``study``: :func:`uavarm.studies.run_study`'s keywords) and
+    merge them per variant (:func:`merge_seeds`); a failed cell is its variant's ``error``."""
+    from uavarm.studies import run_study
+
+    plan = comparison_study(cells, kind)
+    done = run_study(plan, **study)
     failed = {f.key: f for f in done.failures}
     results = []
-    for c in study.cells:
+    for c in plan.cells:
         if c.key in done.results:
             results.append(done.results[c.key])
         elif c.key in failed:

@@ -433,3 +433,75 @@ def table1_figure(rows, paper_rmse: dict | None = None) -> Figure:
         a.grid(alpha=0.3, which="both")
     fig.tight_layout()
     return fig
+
+
+@_styled
+def family_figure(grid: list[tuple[str, tuple]], rows: list[dict],
+                  condition: str = "prescribed") -> Figure:
+    """A variant family over its grid: accuracy on ``condition`` (top) and the largest base
+    deviation from the plan on the free base (bottom), one column per controller. Each panel is
+    a heatmap with the grid's first parameter across and the product of the others down; a
+    variant without a figure (it failed) is marked "x", one that flew another robot's plan
+    (its own could not be planned) carries a "*".
+
+    ``grid``: (key, values) of the family; ``rows``: :func:`uavarm.studies.family.family_table`.
+    """
+    import itertools
+
+    first, firsts = grid[0]
+    rest = grid[1:]
+    downs = list(itertools.product(*(v for _, v in rest))) if rest else [()]
+    controllers = [c for c in ("rl", "mpc", "baseline", "dqn")
+                   if any(r["controller"] == c for r in rows)] or ["-"]
+    metrics = [(condition, "accuracy_pct", 1.0, f"accuracy [%]\n{condition}", "viridis",
+                "{:.1f}"),
+               ("free", "max_base_deviation_m", 1e3, "base deviation [mm]\nfree", "magma_r",
+                "{:.0f}")]
+    ncol = len(controllers)
+    fig, axes = plt.subplots(2, ncol, figsize=(min(MAX_WIDTH_IN, 2.5 * ncol + 1.6),
+                                               1.6 + 0.7 * len(downs)),
+                             squeeze=False, constrained_layout=True)
+    shape = (len(downs), len(firsts))
+
+    def label(vals):
+        return ", ".join(f"{k} {v:g}" if isinstance(v, float) else str(v)
+                         for (k, _), v in zip(rest, vals, strict=True))
+
+    for i, (cond, key, scale, title, cmap_name, fmt) in enumerate(metrics):
+        cells = {c: np.full(shape, np.nan) for c in controllers}
+        other = np.zeros(shape, bool)
+        for r in rows:
+            col = firsts.index(r[first])
+            row = downs.index(tuple(r[k] for k, _ in rest))
+            other[row, col] |= not r.get("own_plan", True)
+            if r["controller"] in cells and r["condition"] == cond and r[key] is not None:
+                cells[r["controller"]][row, col] = scale * r[key]
+        vals = np.concatenate([m.ravel() for m in cells.values()])
+        vals = vals[np.isfinite(vals)]
+        lo, hi = (float(vals.min()), float(vals.max())) if vals.size else (0.0, 1.0)
+        hi = hi if hi > lo else lo + 1e-9
+        cmap = plt.get_cmap(cmap_name)
+        for j, ctl in enumerate(controllers):
+            ax = axes[i, j]
+            m = cells[ctl]
+            im = ax.imshow(m, cmap=cmap, vmin=lo, vmax=hi, aspect="auto")
+            for (a, b), v in np.ndenumerate(m):
+                if np.isfinite(v):
+                    r_, g_, b_, _ = cmap((v - lo) / (hi - lo))
+                    dark = 0.299 * r_ + 0.587 * g_ + 0.114 * b_ < 0.5
+                    text = fmt.format(v) + ("*" if other[a, b] else "")
+                else:
+                    dark, text = False, "x"
+                ax.text(b, a, text, ha="center", va="center", fontsize=SMALL,
+                        color="w" if dark else "k")
+            ax.set_xticks(range(len(firsts)), [f"{v:g}" if isinstance(v, float) else v
+                                               for v in firsts])
+            ax.set_xlabel(first)
+            ax.set_yticks(range(len(downs)), [label(d) for d in downs] if j == 0 else [])
+            if i == 0:
+                ax.set_title(ctl)
+        fig.colorbar(im, ax=list(axes[i, :]), shrink=0.9, label=title)
+    if other.any():
+        fig.suptitle("* flew the task robot's plan (its own could not be planned)",
+                     fontsize=SMALL)
+    return fig

@@ -39,7 +39,7 @@ from typing import Any
 
 import numpy as np
 
-from uavarm._io import unsafe_name, write_text_atomic
+from uavarm._io import atomic_open, unsafe_name, write_text_atomic
 from uavarm.errors import UavarmError
 
 BACKENDS = ("local", "ray")
@@ -266,9 +266,8 @@ class StudyDir:
                 raise StudyError(f"cell {cell.key}: output file {rel!r} {bad or 'is absolute'}")
             path = self.root.joinpath(*parts)
             path.parent.mkdir(parents=True, exist_ok=True)
-            tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-            tmp.write_bytes(data)
-            os.replace(tmp, path)
+            with atomic_open(path, "wb") as fh:
+                fh.write(data)
         text = to_json({"key": cell.key, "digest": self.digest, "inputs": cell.inputs,
                         "result": result})
         write_text_atomic(self.cells / f"{cell.key}.json", text + "\n")
