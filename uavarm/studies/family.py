@@ -96,15 +96,15 @@ class FamilySpec:
             if "length_scale" in point:
                 changes["link_lengths"] = tuple(point["length_scale"] * x
                                                 for x in start.link_lengths)
-            p = replace(start, **changes) if changes else start
             if point.get("mount") == "below":
-                p = replace(p, arm_up=False, mount_offset=-abs(p.mount_offset))
+                changes.update(arm_up=False, mount_offset=-abs(start.mount_offset))
             elif point.get("mount") == "above":
-                p = replace(p, arm_up=True, mount_offset=abs(p.mount_offset))
+                changes.update(arm_up=True, mount_offset=abs(start.mount_offset))
             name = member_name(self.name, point)
             where = f"{self.source}: grid point {_point_text(point)}"
             try:
-                p = replace(p, name=name, description=f"family {self.name}: {_point_text(point)}")
+                p = replace(start, name=name, description=f"family {self.name}: "
+                                                           f"{_point_text(point)}", **changes)
                 text = to_urdf(p)
                 check_hover(AerialManipulator.from_xml(text, source=name))
             except (UavarmError, ValueError) as exc:

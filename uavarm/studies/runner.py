@@ -47,6 +47,7 @@ RAY_HINT = 'the Ray backend needs the extra ray: uv sync --extra ray (pip instal
 SCHEMA = 1  # of study.json and the cell files
 RETRIES = 2  # a cell whose worker process dies is run again this many times
 CONNECT_TIMEOUT_S = 5.0  # [s] to reach a Ray cluster's address before giving up
+WORKER_START_S = 120.0  # [s] for a first Ray worker to start and import uavarm
 
 
 class StudyError(UavarmError, ValueError):
@@ -359,21 +360,48 @@ def _run_local(cells: list[Cell], workers: int, on_done: Callable) -> None:
             raise
 
 
-def _run_ray(cells: list[Cell], workers: int, address: str | None, on_done: Callable) -> None:
-    os.environ.setdefault("RAY_ENABLE_UV_RUN_RUNTIME_ENV", "0")  # workers run this interpreter
+def quiet_uv_hook() -> None:
+    """Make Ray start its workers with this interpreter. Ray 2.61, run under ``uv run``, would
+    otherwise start each worker with ``uv run`` in a copy of the working directory, an
+    environment without the project's extras (so without Ray itself): they never start. The
+    variable is read when Ray is imported; the constant covers a Ray imported before."""
+    os.environ["RAY_ENABLE_UV_RUN_RUNTIME_ENV"] = "0"
     try:
-        import ray
+        import ray  # noqa: F401
+        from ray._private import ray_constants
     except ImportError:
         raise StudyError(RAY_HINT) from None
-    if address is not None:
-        check_address(address)
+    ray_constants.RAY_ENABLE_UV_RUN_RUNTIME_ENV = False
+
+
+def _worker_version() -> str:
+    from importlib import metadata
+
+    return metadata.version("uavarm")
+
+
+def _run_ray(cells: list[Cell], workers: int, address: str | None, on_done: Callable) -> None:
+    quiet_uv_hook()
+    import ray
+
     started = not ray.is_initialized()
     if started:
         kw: dict[str, Any] = {"address": address} if address else {"num_cpus": workers}
         ray.init(include_dashboard=False, log_to_driver=False, logging_level="ERROR", **kw)
-    remote = ray.remote(num_cpus=1, max_retries=RETRIES)(execute)
-    pending = {remote.remote(c.fn, c.args): c for c in cells}
+    pending: dict = {}
     try:
+        probe = ray.remote(num_cpus=0)(_worker_version).remote()
+        try:
+            ray.get(probe, timeout=WORKER_START_S)
+        except ray.exceptions.GetTimeoutError:
+            raise StudyError(f"no Ray worker started within {WORKER_START_S:g} s (see "
+                             f"raylet.err in the Ray session's logs)") from None
+        except ray.exceptions.RayError as exc:
+            first = next((s for s in str(exc).splitlines() if "Error" in s), str(exc))
+            raise StudyError(f"the Ray workers cannot run uavarm ({first.strip()}); install "
+                             f"it on every node, as on this one") from None
+        remote = ray.remote(num_cpus=1, max_retries=RETRIES)(execute)
+        pending = {remote.remote(c.fn, c.args): c for c in cells}
         while pending:
             ready, _ = ray.wait(list(pending), num_returns=1)
             for ref in ready:
@@ -423,6 +451,8 @@ def run_study(study: Study, *, backend: str = "local", workers: int = 2,
         On Ctrl-C, after the finished cells are written.
     """
     check_backend(backend, address)
+    if address is not None:
+        check_address(address)
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise StudyError(f"workers must be an integer >= 1, got {workers!r}")
     digest = study.digest()
