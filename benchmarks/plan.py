@@ -24,17 +24,23 @@ closed"), or no position the UAV can reach at its speed limit is free ("unreacha
 ``--easy`` gives the earlier draws (default arm, polyline target, two static discs).
 
     uv run python benchmarks/plan.py [--scenarios 50] [--planners RRTstar RRTConnect ...]
+        [--backend local|ray] [--address HOST:PORT] [--out DIR [--resume]]
 
-Prints one JSON object. Planners run ``--workers`` at a time (each plan is its own process).
+Prints one JSON object. The plans are a study (:mod:`uavarm.studies`), one cell per planner and
+scenario: ``--workers`` processes at a time, or Ray tasks with ``--backend ray``; with ``--out``
+each finished plan is kept there and ``--resume`` goes on after an interruption. The drawn arms'
+URDFs lie in a temporary folder of this machine, so ``--address`` needs a cluster whose nodes
+share it (one machine, or a shared file system). Planning times are wall times of the cell,
+so compare them within one backend.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from collections import Counter
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import replace
 from pathlib import Path
 from tempfile import TemporaryDirectory
@@ -47,6 +53,8 @@ from planners.solvability import certify
 from uavarm.errors import UavarmError
 from uavarm.planning import plan_scenario
 from uavarm.scenario import build_region, parse_scenario
+from uavarm.studies import Cell, Study, run_study
+from uavarm.studies.inputs import file_digest, scenario_digest
 from uavarm.urdf_gen import VariantParameters, write_variant
 
 TEMPLATE = """
@@ -263,6 +271,10 @@ def main() -> None:
                     help="also run RRT* with this many iterations (0: no reference run)")
     ap.add_argument("--easy", action="store_true",
                     help="the earlier draws: default arm, polyline target, two static discs")
+    ap.add_argument("--backend", choices=("local", "ray"), default="local")
+    ap.add_argument("--address", help="with --backend ray: a Ray cluster's HOST:PORT")
+    ap.add_argument("--out", help="the study's directory (each finished plan kept there)")
+    ap.add_argument("--resume", action="store_true", help="go on with the study in --out")
     args = ap.parse_args()
     with TemporaryDirectory(prefix="uavarm-bench-") as folder:  # the drawn arms' URDFs
         print(json.dumps(run(args, Path(folder)), indent=2, default=str))
@@ -287,12 +299,28 @@ def run(args: argparse.Namespace, folder: Path) -> dict:
     runs = [(a, None) for a in args.planners]
     if args.reference_iterations:
         runs.append(("RRTstar", args.reference_iterations))
-    with ThreadPoolExecutor(args.workers) as pool:
-        for algorithm, iterations in runs:
-            rows = list(pool.map(lambda sc_r, a=algorithm, n=iterations: run_one(sc_r[0], a, n),
-                                 scenarios))
-            label = algorithm if iterations is None else f"{algorithm} ({iterations} iterations)"
-            out["results"][label] = summary(rows)
+    cells = []
+    for algorithm, iterations in runs:
+        for k, (sc, _) in enumerate(scenarios):
+            inputs = {"planner": algorithm, "iterations": iterations, "scenario": k,
+                      "scenario_sha256": scenario_digest(sc),
+                      "urdf_sha256": file_digest(Path(sc.robot)) if Path(sc.robot).is_file()
+                      else sc.robot}
+            cells.append(Cell(f"{algorithm}_{iterations or 0}_{k:03d}", run_one,
+                              (sc, algorithm, iterations), inputs))
+    study = Study("plan-benchmark", {"seed": args.seed, "easy": args.easy}, tuple(cells))
+    done = run_study(study, backend=args.backend, workers=args.workers, address=args.address,
+                     out=args.out, resume=args.resume, progress=True,
+                     say=lambda line: print(line, file=sys.stderr))
+    if not done.complete:
+        raise SystemExit(f"{len(done.failures)} plans failed to run: "
+                         f"{done.failures[0].line()}")
+    for algorithm, iterations in runs:
+        rows = [done.results[f"{algorithm}_{iterations or 0}_{k:03d}"]
+                for k in range(len(scenarios))]
+        label = algorithm if iterations is None else f"{algorithm} ({iterations} iterations)"
+        out["results"][label] = summary(rows)
+    out["study"] = {"backend": args.backend, "seconds": done.seconds, "resumed": done.resumed}
     return out
 
 

@@ -33,9 +33,20 @@ def text_digest(text: str) -> str:
 
 
 def scenario_digest(scenario) -> str:
-    """The hex SHA-256 of a scenario: every section and key, the target's samples (so a CSV
-    target's contents count) and the uavarm version that reads it."""
+    """The hex SHA-256 of a scenario: every section and key, the robot's URDF bytes (not its
+    path), the target's samples (so a CSV target's contents count) and the uavarm version that
+    reads it. Where the scenario file lies does not count: the same task moved, or with its
+    URDF in another folder, has the same digest."""
+    from uavarm.errors import UavarmError
+    from uavarm.robots import find_urdf
+
     fields = dataclasses.asdict(scenario)
+    for key in ("source", "base_dir"):
+        fields.pop(key, None)
+    try:
+        fields["robot"] = file_digest(find_urdf(scenario.robot, relative_to=scenario.base_dir))
+    except (UavarmError, OSError):
+        pass  # not a file: its name stands for it
     fields["uavarm"] = _version()
     h = hashlib.sha256(json.dumps(fields, sort_keys=True, default=str).encode())
     target = scenario.build_target()
