@@ -93,6 +93,7 @@ nav:
       - Estimation: concepts/estimation.md
       - Metrics: concepts/metrics.md
       - "Deep RL: environment and DQN": concepts/deep-rl.md
+      - "Studies: local pool or Ray": concepts/studies.md
   - Scenario file: scenario.md
   - Command line: cli.md
   - API reference:

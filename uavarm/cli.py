@@ -730,7 +730,9 @@ def _compare_family(args: argparse.Namespace) -> int:
 
     if args.urdf:
         raise UavarmError("--family and --urdf both name the robots; give one")
-    spec = load_family(args.family)
+    from uavarm.studies.family import find_family
+
+    spec = load_family(find_family(args.family))
     if spec.scenario is not None and args.scenario is not None:
         raise UavarmError(f"{spec.source} names the scenario {spec.scenario!r}; give no "
                           f"scenario argument with it")
@@ -1118,7 +1120,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="URDF files or shipped variant names (default: all in urdf/)")
     cp.add_argument("--family", metavar="SPEC.toml",
                     help="a family of generated variants instead: a grid over the parameters "
-                         "of 'uavarm urdf' (e.g. arm lengths x mass scales x mounts); writes "
+                         "of 'uavarm urdf' (e.g. arm lengths x mass scales x mounts), a file or "
+                         "an embedded family's name (arms: 4 x 4 x 2 = 32 variants); writes "
                          "one table, family.json and family.png (accuracy and base deviation "
                          "over the grid, per controller) into --out (default: "
                          "runs/family/NAME)")

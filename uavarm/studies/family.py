@@ -126,6 +126,22 @@ def member_name(family: str, point: dict[str, Any]) -> str:
     return safe_stem("_".join(parts))
 
 
+def embedded_families() -> dict[str, Path]:
+    """The family specs shipped in ``uavarm/families/``, by name."""
+    return {p.stem: p for p in sorted((Path(__file__).resolve().parents[1] / "families")
+                                      .glob("*.toml"))}
+
+
+def find_family(spec: str | os.PathLike[str]) -> Path:
+    """A family spec: a file, or the name of an embedded one (a name without a path separator
+    or suffix that is not a file here)."""
+    p = Path(spec)
+    if not p.exists() and p.suffix == "" and p.name == str(spec) and \
+            str(spec) in embedded_families():
+        return embedded_families()[str(spec)]
+    return p
+
+
 def load_family(path: str | os.PathLike[str]) -> FamilySpec:
     """Read and check a family spec.
 
