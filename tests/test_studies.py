@@ -347,3 +347,23 @@ def test_a_family_member_equal_to_a_shipped_variant_gives_its_figures_on_ray(ray
     assert set(ours) == {"rl", "mpc", "baseline"}
     assert (out / "family.png").stat().st_size > 10_000
     assert (out / "urdf" / "one_mass_scale1.urdf").is_file()
+
+
+def test_the_full_report_shows_the_family_and_the_default_one_does_not(tmp_path, monkeypatch):
+    """The report's family stage (``--full`` only), on a family of two made for the test."""
+    import uavarm.report as rp
+
+    assert "family" in rp.FULL_ONLY and "family" in rp.STAGES
+    spec = tmp_path / "two.toml"
+    spec.write_text('conditions = ["prescribed", "free"]\n[grid]\nmass_scale = [0.5, 1.0]\n')
+    monkeypatch.setattr(rp, "FAMILY", str(spec))
+    (tmp_path / "r").mkdir()
+    w = rp._Writer(tmp_path / "r", load_scenario())
+    ctx: dict = {"metrics": {}}
+    rp._stage_family(w, ctx, rp.ReportOptions(quick=True))
+    rows = ctx["metrics"]["family"]["rows"]
+    assert {r["variant"] for r in rows} == {"two_mass_scale0.5", "two_mass_scale1"}
+    assert all(r["accuracy_pct"] > 99 for r in rows if r["controller"] == "mpc")
+    assert "## 7. A family of arms" in "".join(w.sections)
+    assert (tmp_path / "r" / "family.png").stat().st_size > 10_000
+    assert (tmp_path / "r" / "family.csv").read_text().count("\n") == len(rows) + 1

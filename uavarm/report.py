@@ -639,6 +639,49 @@ def _stage_videos(w: _Writer, ctx: dict, opts: ReportOptions) -> None:
     ctx["metrics"]["videos"] = videos
 
 
+FAMILY = "arms"  # the embedded variant family of the --full report
+
+
+def _stage_family(w: _Writer, ctx: dict, opts: ReportOptions) -> None:
+    """The embedded variant family on the report's scenario (``--full`` only): a study of one
+    cell per variant on 2 processes."""
+    from uavarm import plots
+    from uavarm.experiments import CompareCell, run_compare_cells
+    from uavarm.studies.family import family_table, find_family, load_family
+
+    spec = load_family(find_family(FAMILY))
+    members = spec.members()
+    sc = w.scenario
+    cells = [CompareCell(sc, m.name, sc.seed, opts.episodes, opts.duration,
+                         urdf_text=m.urdf_text, conditions=spec.conditions) for m in members]
+    results = run_compare_cells(cells, kind="family", workers=2)
+    rows = family_table(spec, members, results)
+    ctx["metrics"]["family"] = {"family": spec.name, "grid": [[k, list(v)] for k, v in spec.grid],
+                                "conditions": list(spec.conditions), "rows": rows}
+    keys = [k for k, _ in spec.grid]
+    failed = sorted({r["variant"] for r in rows if r["error"]})
+    other = sorted({r["variant"] for r in rows if r.get("own_plan") is False})
+    w.text(f"## 7. A family of arms\n\nThe embedded family `{spec.name}`: {spec.size} variants "
+           f"of `{spec.base}` over {' x '.join(f'{len(v)} {k}' for k, v in spec.grid)}, each "
+           f"planned for its own arm, then flown by every controller on the "
+           f"{' and the '.join(spec.conditions)} base; a study of one cell per variant "
+           f"(`uavarm compare --family {spec.name}`, on a Ray cluster with `--backend ray`). "
+           f"{len(failed)} variants could not fly the task (no feasible region, and the task "
+           f"robot's plan out of their reach); {len(other)} flew the task robot's plan, their "
+           f"own could not be planned. Data: [family.csv](family.csv).\n")
+    w.figure(plots.family_figure(list(spec.grid), rows, spec.conditions[0]), "family",
+             f"The family over its grid: accuracy on the {spec.conditions[0]} base (top) and "
+             f"the largest deviation of the base from its plan on the free base (bottom), per "
+             f"controller. x: the variant could not fly the task; *: it flew the task robot's "
+             f"plan.", f"uavarm compare --family {spec.name}")
+    header = ["variant", *keys, "condition", "controller", "accuracy_pct", "rmse_m",
+              "max_base_deviation_m", "own_plan", "error"]
+    w.csv("family", header, [[r.get(k) for k in header] for r in rows])
+
+
+#: Stages that only the --full report runs.
+FULL_ONLY = frozenset({"family"})
+
 STAGES: dict[str, tuple[Callable, tuple[str, ...]]] = {
     "plan": (_stage_plan, ()),
     "train": (_stage_train, ("plan",)),
@@ -647,6 +690,7 @@ STAGES: dict[str, tuple[Callable, tuple[str, ...]]] = {
     "compare_three_joint": (_stage_three_joint, ("compare",)),
     "instability": (_stage_instability, ("plan",)),
     "videos": (_stage_videos, ("compare", "instability")),  # started after compare
+    "family": (_stage_family, ()),
 }
 
 
@@ -671,13 +715,14 @@ def write_report(scenario: Scenario, out: str | os.PathLike[str],
     ctx: dict[str, Any] = {"metrics": {}}
     with staged_dir(out, owns=REPORT_FILES) as tmp, _closing(ctx):
         w = _Writer(tmp, scenario)
-        for k, (name, (stage, needs)) in enumerate(STAGES.items(), start=1):
+        stages = {k: v for k, v in STAGES.items() if opts.full or k not in FULL_ONLY}
+        for k, (name, (stage, needs)) in enumerate(stages.items(), start=1):
             missing = [n for n in needs if n in result.failed]
             if missing:
                 result.failed[name] = f"skipped: needs {', '.join(missing)}"
-                say(f"[{k}/{len(STAGES)}] {name}: skipped (needs {', '.join(missing)})")
+                say(f"[{k}/{len(stages)}] {name}: skipped (needs {', '.join(missing)})")
                 continue
-            say(f"[{k}/{len(STAGES)}] {name} ...")
+            say(f"[{k}/{len(stages)}] {name} ...")
             t0 = time.perf_counter()
             try:
                 stage(w, ctx, opts)
@@ -687,7 +732,7 @@ def write_report(scenario: Scenario, out: str | os.PathLike[str],
                 (tmp / f"failed_{name}.txt").write_text(traceback.format_exc(),
                                                         encoding="utf-8")
             result.stage_seconds[name] = time.perf_counter() - t0
-            say(f"[{k}/{len(STAGES)}] {name}: {'failed' if name in result.failed else 'done'} "
+            say(f"[{k}/{len(stages)}] {name}: {'failed' if name in result.failed else 'done'} "
                 f"in {result.stage_seconds[name]:.1f} s")
         result.seconds = time.perf_counter() - began
         result.metrics = {"scenario": scenario.name, "robot": scenario.robot,
