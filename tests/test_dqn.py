@@ -125,3 +125,28 @@ def test_without_the_extra_the_cli_says_how_to_install_it(monkeypatch, capsys):
     assert "uv sync --extra deep" in err and len(err.splitlines()) == 1
     assert main(["track", "--controller", "dqn", "--base-trajectory", str(PLAN)]) == 2
     assert "uv sync --extra deep" in capsys.readouterr().err
+
+
+def test_dqn_seeds_run_as_a_study_and_each_is_the_single_run(tmp_path, capsys):
+    """`train --agent dqn --seeds 2`: one agent per seed in the study's directory; a seed's
+    figures are those of `train --agent dqn --seed S` run alone, and a resume runs nothing."""
+    argv = ["train", "--agent", "dqn", "--timesteps", "300", "--base", str(PLAN), "--json",
+            "--quiet"]
+    study = tmp_path / "seeds"
+    assert main(argv + ["--seeds", "2", "--seed", "4", "--workers", "1", "--out",
+                        str(study)]) == 0
+    seeds = json.loads(capsys.readouterr().out)
+    assert sorted({r["seed"] for r in seeds["rows"]}) == [4, 5]
+    for s in (4, 5):
+        assert (study / "agents" / f"seed{s}" / "dqn.zip").is_file()
+    assert main(argv + ["--seed", "5", "--out", str(tmp_path / "one")]) == 0
+    one = json.loads(capsys.readouterr().out)
+    mine = {r["condition"]: r for r in seeds["rows"] if r["seed"] == 5}
+    for cond, ev in one["closed_loop"].items():
+        assert mine[cond]["accuracy_pct"] == ev["metrics"]["accuracy_pct"]
+        assert mine[cond]["rmse_m"] == ev["metrics"]["rmse_m"]
+    assert main(argv + ["--seeds", "2", "--seed", "4", "--workers", "1", "--out", str(study),
+                        "--resume"]) == 0
+    assert json.loads(capsys.readouterr().out)["rows"] == seeds["rows"]
+    assert main(["train", "--seeds", "2", "--base", str(PLAN), "--quiet"]) == 2
+    assert "apply to --agent dqn" in capsys.readouterr().err

@@ -306,6 +306,9 @@ def cmd_train(args: argparse.Namespace) -> int:
         return cmd_train_dqn(args)
     if args.timesteps is not None:
         raise UavarmError("--timesteps applies to --agent dqn (the table learns in --episodes)")
+    if args.seeds is not None or args.backend != "local" or args.address is not None:
+        raise UavarmError("--seeds, --backend and --address apply to --agent dqn (for the "
+                          "table's seeds, uavarm sweep)")
     from uavarm.artifacts import check_output_dir, dumps, output_path
     from uavarm.control.qlearning import (
         MdpSpec,
@@ -399,6 +402,10 @@ def cmd_train_dqn(args: argparse.Namespace) -> int:
         raise UavarmError(f"{names}: tabular options; --agent dqn takes --timesteps, "
                           f"--discount, --seed, --base, --out, --resume")
     named = _scenario(args)
+    if args.seeds is not None:
+        return _train_dqn_seeds(args, named)
+    if args.backend != "local" or args.address is not None:
+        raise UavarmError("--backend and --address apply to a study: give --seeds K")
     out = check_output_dir(args.out if args.out else output_path("runs", named.name, "dqn"))
     if (out / CKPT_FILE).exists() and not (args.resume or args.force):
         raise UavarmError(f"{out / CKPT_FILE}: a checkpoint exists; pass --resume to continue "
@@ -434,6 +441,66 @@ def cmd_train_dqn(args: argparse.Namespace) -> int:
                   f"{m['accuracy_pct']:.2f} %, avg reward {m['avg_reward']:.3f}"
                   + ("" if ev["completed"] else f"; STOPPED: {ev['events'][0]['kind']}"))
         print(f"  wrote {out / 'dqn.zip'}, {out / 'dqn.json'}")
+    return 0
+
+
+def _train_dqn_seeds(args: argparse.Namespace, named) -> int:
+    """``train --agent dqn --seeds K``: one agent per seed, as a study."""
+    import numpy as np
+
+    from uavarm._io import write_text_atomic
+    from uavarm.artifacts import dumps
+    from uavarm.control.dqn import DqnSeed, DqnSettings, dqn_seed_study
+    from uavarm.studies import StudyIncomplete, check_backend, run_study
+
+    check_backend(args.backend, args.address)
+    out = Path(args.out) if args.out else Path("runs") / named.name / "dqn_seeds"
+    kw = {}
+    if args.timesteps is not None:
+        kw["timesteps"] = args.timesteps
+    if args.discount is not None:
+        kw["gamma"] = args.discount
+    settings = DqnSettings(**kw)
+    scenario, _robot, _target, base = _learning_inputs(args)
+    first = scenario.seed if args.seed is None else args.seed
+    cells = [DqnSeed(scenario, base, settings, first + k) for k in range(args.seeds)]
+    done = run_study(dqn_seed_study(cells), backend=args.backend, workers=args.workers,
+                     address=args.address, out=out, resume=args.resume,
+                     progress=sys.stderr.isatty() and not args.json and not args.quiet,
+                     say=lambda line: _say(args, line))
+    rows = []
+    for f in done.results.values():
+        for cond, ev in f["closed_loop"].items():
+            rows.append({"seed": f["seed"], "condition": cond, "completed": ev["completed"],
+                         **{k: ev["metrics"][k] for k in ("rmse_m", "accuracy_pct",
+                                                          "avg_reward")},
+                         "train_seconds": f["train_seconds"], "env_steps": f["env_steps"]})
+    summary: dict[str, Any] = {"scenario": scenario.name, "seeds": args.seeds,
+                               "settings": settings.as_dict(), "rows": rows}
+    for cond in sorted({r["condition"] for r in rows}):
+        acc = np.array([r["accuracy_pct"] for r in rows if r["condition"] == cond])
+        rmse = np.array([r["rmse_m"] for r in rows if r["condition"] == cond])
+        summary[cond] = {"accuracy_pct_mean": float(acc.mean()),
+                         "accuracy_pct_sd": float(acc.std(ddof=1)) if acc.size > 1 else 0.0,
+                         "rmse_m_mean": float(rmse.mean())}
+    write_text_atomic(out / "seeds.json", dumps(summary) + "\n")
+    if args.json:
+        print(dumps(summary))
+    else:
+        print(f"DQN on {scenario.name}: {len(done.results)} of {args.seeds} seeds, "
+              f"{settings.timesteps} env steps each")
+        for r in rows:
+            print(f"  seed {r['seed']:>4}  {r['condition']:<10} accuracy "
+                  f"{r['accuracy_pct']:6.2f} %  RMSE {r['rmse_m']:.4f} m"
+                  + ("" if r["completed"] else "  STOPPED"))
+        for cond in sorted({r["condition"] for r in rows}):
+            c = summary[cond]
+            print(f"  {cond}: accuracy {c['accuracy_pct_mean']:.2f} +- "
+                  f"{c['accuracy_pct_sd']:.2f} % over the seeds")
+        _say(args, f"wrote {out}/ (agents/seedN/dqn.zip, seeds.json, cells/)")
+    if not done.complete:
+        print(f"uavarm: error: {StudyIncomplete(done)}", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -1017,6 +1084,16 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--discount", type=float, metavar="G", help="in [0, 1]")
     tr.add_argument("--seed", type=_seed, metavar="S", help="exploration seed (default: the "
                     "scenario's)")
+    tr.add_argument("--seeds", type=_seeds, metavar="K",
+                    help="--agent dqn: train K agents, seeds S..S+K-1, as a study (one cell per "
+                         "seed; --out is the study's directory, each agent in agents/seedN/, "
+                         "--resume goes on with it) and print their closed-loop figures")
+    tr.add_argument("--backend", choices=("local", "ray"), default="local",
+                    help="with --seeds: local processes (--workers) or one Ray task per seed")
+    tr.add_argument("--address", metavar="HOST:PORT",
+                    help="with --seeds --backend ray: the Ray cluster to join")
+    tr.add_argument("--workers", type=_workers, default=2, metavar="N",
+                    help="with --seeds: processes, or CPUs of a Ray instance started here (2)")
     tr.add_argument("--bins", type=int, metavar="B", help="angle bins per joint (>= 2)")
     tr.add_argument("--initial-q", choices=("zero", "lookahead"),
                     help="Q before learning: zero (default, the paper's) or lookahead (a "

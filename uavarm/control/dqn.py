@@ -474,3 +474,46 @@ def load_agent(path: str | os.PathLike, scenario, base, robot=None, name: str = 
         raise UavarmError(f"{p}: the agent's observation space {model.observation_space.shape} "
                           f"does not match the robot's ({size},)")
     return policy_controller(model, scenario, base, s, robot=robot, name=name), meta
+
+
+@dataclass(frozen=True)
+class DqnSeed:
+    """One cell of a DQN seed study: train the agent with one seed and fly it."""
+
+    scenario: Any  # Scenario
+    base: Any  # BaseTrajectory
+    settings: DqnSettings
+    seed: int
+    eval_seeds: tuple[int, ...] = (10_001,)
+
+    def inputs(self) -> dict[str, Any]:
+        from uavarm.studies.inputs import scenario_digest, trajectory_digest
+
+        return {"seed": self.seed, "settings": self.settings.as_dict(),
+                "eval_seeds": list(self.eval_seeds), "scenario": self.scenario.name,
+                "scenario_sha256": scenario_digest(self.scenario),
+                "base_sha256": trajectory_digest(self.base)}
+
+
+def dqn_seed_cell(cell: DqnSeed):
+    """Train and evaluate one seed in a folder of its own: a
+    :class:`uavarm.studies.CellOutput` with ``train --json``'s figures and the agent's files
+    (``agents/seedN/dqn.zip``, ``dqn.json``, ``plan.csv``)."""
+    import tempfile
+
+    from uavarm.studies.runner import CellOutput
+
+    with tempfile.TemporaryDirectory(prefix="uavarm-dqn-") as tmp:
+        run = train_dqn(cell.scenario, cell.base, Path(tmp), cell.settings, cell.seed,
+                        eval_seeds=cell.eval_seeds)
+        files = {f"agents/seed{cell.seed}/{name}": (Path(tmp) / name).read_bytes()
+                 for name in (AGENT_FILE, META_FILE, "plan.csv")}
+    return CellOutput(run.figures(), files)
+
+
+def dqn_seed_study(cells: list[DqnSeed]):
+    """The :class:`uavarm.studies.Study` of DQN seeds: keys ``seedN``."""
+    from uavarm.studies import Cell, Study
+
+    return Study("dqn-seeds", {"seeds": len(cells)},
+                 tuple(Cell(f"seed{c.seed}", dqn_seed_cell, (c,), c.inputs()) for c in cells))
