@@ -44,6 +44,7 @@ import atexit
 import itertools
 import math
 import multiprocessing
+import os
 import re
 import threading
 import time
@@ -646,8 +647,30 @@ def _warm_up() -> None:
     from ompl import base, geometric, util  # noqa: F401
 
 
+def exit_with_parent(parent: int, period: float = 1.0) -> None:
+    """In a child process: end it (exit code 1) as soon as its parent ``parent`` (a pid, taken
+    in the parent) is gone.
+
+    A process-pool child blocks for ever on its task queue when its parent is killed (SIGKILL,
+    or a study worker terminated on Ctrl-C): the queue's write end lives on in the child itself,
+    so it never sees the end of the pipe. A daemon thread checks the parent's pid every
+    ``period`` seconds. The pid comes from the parent, so a parent killed before the child
+    starts is seen too."""
+    import os
+    import threading
+    import time
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(period)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
+
+
 def _new_process() -> ProcessPoolExecutor:
-    pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
+    pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
+                               initializer=exit_with_parent, initargs=(os.getpid(),))
     pool.submit(_warm_up)
     return pool
 

@@ -367,3 +367,35 @@ def test_the_full_report_shows_the_family_and_the_default_one_does_not(tmp_path,
     assert "## 7. A family of arms" in "".join(w.sections)
     assert (tmp_path / "r" / "family.png").stat().st_size > 10_000
     assert (tmp_path / "r" / "family.csv").read_text().count("\n") == len(rows) + 1
+
+
+def _alive(pid: int) -> bool:
+    """The process runs (a zombie, exited but not yet reaped, does not count)."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().split(") ")[1][0] != "Z"
+    except (OSError, IndexError):
+        return False
+
+
+def test_a_killed_worker_leaves_no_planning_process_behind():
+    """A process that holds OMPL planning processes (one taken, one spare) is SIGKILLed, as a
+    study worker may be: its planning processes end within seconds instead of waiting for
+    work for ever."""
+    code = ("import multiprocessing as mp, os, time\n"
+            "from planners.ompl_planner import _take_process\n"
+            "if __name__ == '__main__':\n"
+            "    _take_process().submit(os.getpid).result()\n"
+            "    kids = [c.pid for c in mp.active_children()]\n"
+            "    print(' '.join(map(str, kids)), flush=True)\n"
+            "    time.sleep(120)\n")
+    child = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    try:
+        kids = [int(p) for p in child.stdout.readline().split()]
+        assert len(kids) >= 2 and all(_alive(k) for k in kids)
+    finally:
+        child.kill()
+        child.wait()
+    deadline = time.time() + 15
+    while time.time() < deadline and any(_alive(k) for k in kids):
+        time.sleep(0.2)
+    assert not any(_alive(k) for k in kids), [k for k in kids if _alive(k)]

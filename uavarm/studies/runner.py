@@ -197,8 +197,13 @@ def execute(fn: Callable, args: tuple) -> tuple[str, Any]:
         close_spare_process()
 
 
-def _ignore_sigint() -> None:  # local pool workers: Ctrl-C is the driver's to handle
+def _worker_init(parent: int) -> None:
+    """A local pool worker: Ctrl-C is the driver's to handle, and the worker ends when the
+    driver is gone (killed) instead of waiting for work for ever."""
+    from planners.ompl_planner import exit_with_parent
+
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    exit_with_parent(parent)
 
 
 # ---------------------------------------------------------------- the study's directory
@@ -334,7 +339,7 @@ def _run_local(cells: list[Cell], workers: int, on_done: Callable) -> None:
     todo, tries = list(cells), {c.key: 0 for c in cells}
     while todo:
         pool = ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=ctx,
-                                   initializer=_ignore_sigint)
+                                   initializer=_worker_init, initargs=(os.getpid(),))
         try:
             pending = {pool.submit(execute, c.fn, c.args): c for c in todo}
             todo = []
