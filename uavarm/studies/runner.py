@@ -369,8 +369,10 @@ def quiet_uv_hook() -> None:
     """Make Ray start its workers with this interpreter. Ray 2.61, run under ``uv run``, would
     otherwise start each worker with ``uv run`` in a copy of the working directory, an
     environment without the project's extras (so without Ray itself): they never start. The
-    variable is read when Ray is imported; the constant covers a Ray imported before."""
+    variable is read when Ray is imported; the constant covers a Ray imported before. Ray's
+    usage statistics stay off unless ``RAY_USAGE_STATS_ENABLED`` says otherwise."""
     os.environ["RAY_ENABLE_UV_RUN_RUNTIME_ENV"] = "0"
+    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # nothing sent out unless asked
     try:
         import ray  # noqa: F401
         from ray._private import ray_constants
