@@ -8,8 +8,10 @@ the quick settings (1500 episodes, 3 s runs), as ``uavarm compare --family arms 
 --replan``. Figures:
 
 * ``local`` / ``ray``: wall time [s] of the whole study (Ray's includes starting and stopping
-  its instance), cells per second, and the ratio ``ray / local`` of their throughputs (goal:
-  >= 0.9 here);
+  its instance) and cells per second, per round; ``--rounds 2`` (the default) runs local then
+  Ray, then Ray then local, so that a change of the machine's load during the run shows as a
+  difference between the rounds; ``ray_vs_local_throughput``: the ratio of their throughputs
+  per round and their geometric mean (goal: >= 0.9 here);
 * ``ray_overhead``: Ray's start-up and shut-down [s], and its cost per cell [ms]: a study of
   ``--noop`` cells that return at once, on a running instance, divided by their number;
 * ``cell``: what one cell costs on one core [s] (local wall x workers / cells), the pickled size
@@ -53,6 +55,8 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2, help="processes, and Ray CPUs (2)")
     ap.add_argument("--noop", type=int, default=200, help="cells of the overhead study (200)")
     ap.add_argument("--limit", type=int, default=0, help="only the first N variants (0: all)")
+    ap.add_argument("--rounds", type=int, default=2,
+                    help="rounds, the backends' order alternating (2: local, ray; ray, local)")
     args = ap.parse_args()
 
     spec = load_family(find_family(args.family))
@@ -64,17 +68,25 @@ def main() -> None:
     out: dict = {"family": spec.name, "variants": len(members), "workers": args.workers,
                  "conditions": list(spec.conditions)}
 
-    runs = {}
-    for backend in ("local", "ray"):
-        began = time.perf_counter()
-        res = run_study(study, backend=backend, workers=args.workers, progress=True,
-                        say=lambda line: print(line, file=sys.stderr))
-        wall = time.perf_counter() - began
-        runs[backend] = res
-        out[backend] = {"seconds": wall, "cells_per_s": len(res.results) / wall,
-                        "failed": len(res.failures)}
-    out["ray_vs_local_throughput"] = out["ray"]["cells_per_s"] / out["local"]["cells_per_s"]
+    runs: dict = {}
+    out["local"], out["ray"], ratios = [], [], []
+    for r in range(args.rounds):
+        for backend in ("local", "ray") if r % 2 == 0 else ("ray", "local"):
+            began = time.perf_counter()
+            res = run_study(study, backend=backend, workers=args.workers, progress=True,
+                            say=lambda line: print(line, file=sys.stderr))
+            wall = time.perf_counter() - began
+            runs.setdefault(backend, res)
+            if _strip(res.results) != _strip(runs[backend].results):
+                out["same_across_rounds"] = False
+            out[backend].append({"round": r + 1, "seconds": wall,
+                                 "cells_per_s": len(res.results) / wall,
+                                 "failed": len(res.failures)})
+        ratios.append(out["ray"][-1]["cells_per_s"] / out["local"][-1]["cells_per_s"])
+    out["ray_vs_local_throughput"] = {
+        "per_round": ratios, "geometric_mean": float(statistics.geometric_mean(ratios))}
     out["same_results"] = _strip(runs["local"].results) == _strip(runs["ray"].results)
+    out.setdefault("same_across_rounds", True)
 
     import ray
 
@@ -101,7 +113,8 @@ def main() -> None:
                            "in_process_per_cell_ms": 1e3 * local_noop}
     shipped = [len(pickle.dumps(c.args)) for c in study.cells]
     back = [len(json.dumps(r)) for r in runs["local"].results.values()]
-    out["cell"] = {"core_seconds": out["local"]["seconds"] * args.workers / len(cells),
+    local_s = statistics.median(x["seconds"] for x in out["local"])
+    out["cell"] = {"core_seconds": local_s * args.workers / len(cells),
                    "shipped_bytes_median": statistics.median(shipped),
                    "result_bytes_median": statistics.median(back) if back else None}
     out["rows_failed"] = sorted(k for k, r in runs["local"].results.items() if r["error"])
