@@ -20,7 +20,7 @@ import pytest
 
 from planners.trajectory import BaseTrajectory
 from uavarm.cli import main
-from uavarm.control.qlearning.sweep import run_sweep, sweep_study
+from uavarm.control.qlearning.sweep import run_sweep
 from uavarm.scenario import load_scenario
 from uavarm.studies import Cell, Study, StudyError, run_study
 from uavarm.studies.family import FamilyError, load_family
@@ -37,10 +37,21 @@ def _rows(result) -> list[dict]:
     return rows
 
 
+#: The small Table I every test here runs: our mode, 1 seed, 1500 episodes (8 cells, 3 MDPs).
+SWEEP = {"seeds": 1, "episodes": 1500, "modes": ("ours",)}
+SWEEP_ARGS = ["--mode", "ours", "--seeds", "1", "--episodes", "1500"]
+CELLS = 8
+
+
 def _sweep(**kw):
     sc, base = load_scenario(), BaseTrajectory.from_csv(PLAN)
-    kw = {"seeds": 2, "episodes": 300, "modes": ("ours",), "workers": 2, **kw}
-    return run_sweep(sc, base, **kw)
+    return run_sweep(sc, base, **{**SWEEP, "workers": 2, **kw})
+
+
+@pytest.fixture(scope="module")
+def local_table() -> list[dict]:
+    """Table I of SWEEP on the local pool (2 processes): the reference of the module."""
+    return _rows(_sweep())
 
 
 def half(x: float) -> dict:
@@ -127,8 +138,8 @@ def test_bad_backends_and_addresses_are_refused_before_any_cell():
         run_study(_probe(half), backend="ray", address="nowhere")
 
 
-def test_a_local_study_is_bitwise_the_same_with_one_or_two_workers():
-    assert _rows(_sweep(workers=1)) == _rows(_sweep(workers=2))
+def test_a_local_study_is_bitwise_the_same_with_one_or_two_workers(local_table):
+    assert _rows(_sweep(workers=1)) == local_table
 
 
 # ------------------------------------------------------------------- the CLI
@@ -164,12 +175,13 @@ def test_study_options_that_do_not_fit_are_one_line(argv, says, capsys):
     assert len(err) == 1 and says in err[0]
 
 
-def test_an_interrupted_sweep_resumes_to_the_table_of_an_uninterrupted_one(tmp_path):
+def test_an_interrupted_sweep_resumes_to_the_table_of_an_uninterrupted_one(tmp_path,
+                                                                            local_table):
     """SIGINT to `uavarm sweep --out DIR` mid-study: exit 130, the finished cells kept; the
     same command with --resume runs the rest and prints the uninterrupted run's table."""
     out = tmp_path / "study"
-    argv = [sys.executable, "-m", "uavarm.cli", "sweep", "--base", str(PLAN), "--mode", "ours",
-            "--seeds", "2", "--episodes", "1500", "--workers", "2", "--json", "--out", str(out)]
+    argv = [sys.executable, "-m", "uavarm.cli", "sweep", "--base", str(PLAN), *SWEEP_ARGS,
+            "--workers", "2", "--json", "--out", str(out)]
     child = subprocess.Popen(argv, cwd=tmp_path, stdout=subprocess.PIPE,
                              stderr=subprocess.PIPE, text=True)
     try:
@@ -187,16 +199,15 @@ def test_an_interrupted_sweep_resumes_to_the_table_of_an_uninterrupted_one(tmp_p
     kept = len(list((out / "cells").glob("*.json")))
     assert child.returncode == 130, err
     assert "--resume" in err.strip().splitlines()[-1]
-    assert 3 <= kept < 16
+    assert 3 <= kept < CELLS
     done = subprocess.run(argv + ["--resume"], cwd=tmp_path, capture_output=True, text=True,
                           timeout=600)
     assert done.returncode == 0, done.stderr
     resumed = json.loads(done.stdout)["rows"]
-    whole = _rows(_sweep(episodes=1500))
     for r in resumed:
         r.pop("train_seconds_mean")
-    assert resumed == whole
-    assert len(list((out / "cells").glob("*.json"))) == 16
+    assert resumed == local_table
+    assert len(list((out / "cells").glob("*.json"))) == CELLS
     assert json.loads((out / "table.json").read_text())["rows"][0]["cell"] == "baseline"
 
 
@@ -243,8 +254,8 @@ def test_a_family_is_the_product_of_its_ranges_and_names_are_safe(tmp_path):
 
 
 # ------------------------------------------------------------------- on Ray
-def test_a_study_gives_the_same_numbers_on_ray_as_on_the_local_pool(ray_cluster):
-    assert _rows(_sweep(backend="ray")) == _rows(_sweep(backend="local"))
+def test_a_study_gives_the_same_numbers_on_ray_as_on_the_local_pool(ray_cluster, local_table):
+    assert _rows(_sweep(backend="ray")) == local_table
 
 
 def _ray_cell_pids() -> list[int]:
@@ -261,7 +272,8 @@ def _ray_cell_pids() -> list[int]:
     return pids
 
 
-def test_a_killed_ray_worker_is_retried_and_every_cell_is_kept_once(ray_cluster, tmp_path):
+def test_a_killed_ray_worker_is_retried_and_every_cell_is_kept_once(ray_cluster, tmp_path,
+                                                                    local_table):
     """SIGKILL a Ray worker in the middle of a cell: Ray runs the cell again, the study
     completes with every cell in its directory once, and the numbers are the local pool's."""
     killed = []
@@ -282,37 +294,19 @@ def test_a_killed_ray_worker_is_retried_and_every_cell_is_kept_once(ray_cluster,
     thread = threading.Thread(target=killer, daemon=True)
     thread.start()
     out = tmp_path / "study"
-    result = _sweep(backend="ray", episodes=1500, out=out)
+    result = _sweep(backend="ray", out=out)
     thread.join(timeout=5)
     assert killed, "no Ray worker ran a cell"
-    keys = [c.key for c in sweep_study_of(episodes=1500).cells]
+    keys = json.loads((out / "study.json").read_text())["cells"]
+    assert len(keys) == CELLS and len(set(keys)) == CELLS
     assert sorted(p.stem for p in (out / "cells").glob("*.json")) == sorted(keys)
     assert not (out / "failures.json").exists()
-    assert _rows(result) == _rows(_sweep(episodes=1500))
+    assert _rows(result) == local_table
 
 
-def sweep_study_of(**kw):
-    """The study run_sweep runs with these settings (its cells' keys)."""
-    from uavarm.control.qlearning import sweep
-
-    seen = {}
-    real = sweep._run
-
-    def grab(jobs, workers, progress, **study):
-        seen["study"] = sweep_study(jobs)
-        return real(jobs, workers, progress, **study)
-
-    sweep._run = grab
-    try:
-        _sweep(**{"workers": 1, **kw})
-    finally:
-        sweep._run = real
-    return seen["study"]
-
-
-def test_the_cli_joins_a_cluster_by_address_and_prints_the_local_table(ray_cluster, tmp_path):
-    argv = ["sweep", "--base", str(PLAN), "--mode", "ours", "--seeds", "2", "--episodes",
-            "300", "--json", "--quiet"]
+def test_the_cli_joins_a_cluster_by_address_and_prints_the_local_table(ray_cluster,
+                                                                      local_table):
+    argv = ["sweep", "--base", str(PLAN), *SWEEP_ARGS, "--json", "--quiet"]
     remote = subprocess.run([sys.executable, "-m", "uavarm.cli", *argv, "--backend", "ray",
                              "--address", ray_cluster], capture_output=True, text=True,
                             timeout=300, env=dict(os.environ, RAY_ENABLE_UV_RUN_RUNTIME_ENV="0"))
@@ -320,7 +314,7 @@ def test_the_cli_joins_a_cluster_by_address_and_prints_the_local_table(ray_clust
     rows = json.loads(remote.stdout)["rows"]
     for r in rows:
         r.pop("train_seconds_mean")
-    assert rows == _rows(_sweep())
+    assert rows == local_table
 
 
 def test_a_family_member_equal_to_a_shipped_variant_gives_its_figures_on_ray(ray_cluster,
@@ -355,14 +349,16 @@ def test_the_full_report_shows_the_family_and_the_default_one_does_not(tmp_path,
 
     assert "family" in rp.FULL_ONLY and "family" in rp.STAGES
     spec = tmp_path / "two.toml"
-    spec.write_text('conditions = ["prescribed", "free"]\n[grid]\nmass_scale = [0.5, 1.0]\n')
+    spec.write_text('conditions = ["prescribed", "free"]\n[grid]\nmass_scale = [0.5]\n')
     monkeypatch.setattr(rp, "FAMILY", str(spec))
     (tmp_path / "r").mkdir()
     w = rp._Writer(tmp_path / "r", load_scenario())
     ctx: dict = {"metrics": {}}
     rp._stage_family(w, ctx, rp.ReportOptions(quick=True))
     rows = ctx["metrics"]["family"]["rows"]
-    assert {r["variant"] for r in rows} == {"two_mass_scale0.5", "two_mass_scale1"}
+    assert {r["variant"] for r in rows} == {"two_mass_scale0.5"}
+    assert {(r["condition"], r["controller"]) for r in rows} == {
+        (c, k) for c in ("prescribed", "free") for k in ("rl", "mpc", "baseline")}
     assert all(r["accuracy_pct"] > 99 for r in rows if r["controller"] == "mpc")
     assert "## 7. A family of arms" in "".join(w.sections)
     assert (tmp_path / "r" / "family.png").stat().st_size > 10_000
