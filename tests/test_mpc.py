@@ -155,6 +155,23 @@ def test_rti_on_limits_that_bind_tracks_as_the_converged_solve():
     assert np.all(np.abs(res.tau_arm) <= robot.arm_effort_limit + 1e-9)
 
 
+def test_converged_mode_solves_every_step_where_the_limits_bind():
+    """The heavy arm's fast swing: Fatrop fails on steps of it (without the resolve they fall
+    back to the last plan and the tracking is lost); the resolve's IPOPT solves those, so no
+    step falls back and the tracking is that of IPOPT on every step."""
+    robot = load_robot("quadrotor_2link_heavy")
+    target, base = _swing(robot, 2.0)
+    ipopt, _, _ = _track(robot, target, base, replace(OFF, solver="ipopt"), 1.5)
+    bare, bst, _ = _track(robot, target, base, replace(OFF, resolve=False), 1.5)
+    conv, st, res = _track(robot, target, base, OFF, 1.5)
+    assert bst.fallbacks and not bst.resolved  # Fatrop alone fails where the limits bind
+    assert st.resolved and not st.fallbacks
+    assert set(st.status) <= {"SOLVER_RET_SUCCESS (flag 0)", "Solve_Succeeded"}
+    assert np.mean(np.array(st.active_torque) > 0) >= 0.3  # the limits bind
+    assert conv <= 1.1 * ipopt < bare, (conv, ipopt, bare)
+    assert np.all(np.abs(res.tau_arm) <= robot.arm_effort_limit + 1e-9)
+
+
 # measured on 2 s of the default plan (mm): prescribed 1.5, free 1.5, heavy arm 1.5, gusts 2.3,
 # noisy estimate 12.1; the bounds leave about 2x
 RMSE_BOUND_M = {"prescribed": 0.003, "free": 0.003, "free, heavy arm": 0.003,

@@ -68,6 +68,22 @@ constraint bounds (x0), the solve and the plan's extraction are one CasADi funct
 shift), so the arrays cross between Python and CasADi once per step (a crossing costs about
 15 us plus 50 ns per number) and the solution stays a CasADi matrix between steps.
 
+**Where the limits bind.** Fatrop (CasADi 3.8.2) fails on many steps where the limits bind
+(the benchmark's swings: 23-28 of 60 steps, status unknown after ``max_iter`` or an early stop
+in its restoration phase), where IPOPT on the same problem converges on every step; and from a
+warm start that is far from feasible (the plan of a step that failed, shifted) it was seen not
+to return at all. Neither its barrier start (``mu_init``), nor scaling the cost, nor the exact
+Hessian changed the count. So with ``resolve`` (the default) a Fatrop step that fails is solved
+again by IPOPT with the exact Hessian, on the same problem and from the same warm start
+(compiled and cached beside Fatrop's library at the first failure; ``stats.resolved``), and
+its plan warm-starts the next Fatrop step; after a step that found no solution at all, the
+next step is IPOPT's alone. The converged solves are local: from the shifted plan they can
+stay in a local minimum that a cold start leaves (on the heavy arm's swing the solve from
+every variable 0 found a lower cost in 10 of 60 steps). ``cold_start="binding"`` solves a
+step whose plan holds a bound active from that cold guess too and keeps the plan of lower
+cost; it is off by default: on the swing to the shoulder limit it led the arm into states
+whose problem has no feasible point (53 of 60 steps fell back).
+
 **Real-time iteration.** With ``mode="rti"`` a step does not iterate: it linearises the
 problem once at the last plan shifted to the current knot (the constraints and the cost's
 residuals, so the QP's Hessian is the Gauss-Newton one) and applies the solution of that one
@@ -109,7 +125,8 @@ expansion, cold start) that ``benchmarks/mpc.py`` measures against; the measured
 are in docs/concepts/mpc.md.
 
 **Failures.** A solver failure (infeasible, iteration limit, an exception inside the solver)
-never raises: the step applies the torque of the last feasible plan at the current knot (the
+never raises: when the resolve (and the rescue, if on) find no solution either, the step
+applies the torque of the last feasible plan at the current knot (the
 gravity torque when there is none), and logs one line with the time and the solver's status in
 ``stats.events`` and on the ``uavarm.mpc`` logger. Bad settings or inputs (wrong shape, not
 finite) raise :class:`MpcError` with a one-line message.
@@ -154,6 +171,7 @@ MODES = ("converged", "rti")
 # 3.8.2, and HPIPM needs it stated by hand)
 QP_SOLVERS = ("qrqp", "osqp")
 LIBRARIES = ("per-arm-size", "per-variant")
+COLD_STARTS = ("binding", "never")
 ACTIVE_TORQUE = 1e-3  # [N m] a torque this close to its limit counts as an active bound
 ACTIVE_JOINT = 1e-3  # [rad] a joint angle this close to its limit counts as an active bound
 _CFLAGS = ("-O2", "-fPIC", "-shared")
@@ -222,6 +240,13 @@ class MpcSettings:
     # benchmark's swing to the shoulder limit, Fatrop (CasADi 3.8.2) did not return from a
     # warm start such a step had left
     rescue: bool = False
+    # a converged Fatrop step that fails is solved again by IPOPT (exact Hessian) on the same
+    # problem from the same warm start before the rescue and the fallback (module docstring)
+    resolve: bool = True
+    # binding: a converged step whose plan holds a bound active is solved again from the cold
+    # guess (every variable 0 but the initial state) and the plan of lower cost applied
+    # (module docstring) | never
+    cold_start: str = "never"
 
     def __post_init__(self) -> None:
         if not (isinstance(self.horizon, int) and self.horizon >= 1):
@@ -245,7 +270,7 @@ class MpcSettings:
                               ("integrator", INTEGRATORS),
                               ("base_prediction", BASE_PREDICTIONS), ("codegen", CODEGEN),
                               ("hessian", HESSIANS), ("mode", MODES), ("qp_solver", QP_SOLVERS),
-                              ("library", LIBRARIES)):
+                              ("library", LIBRARIES), ("cold_start", COLD_STARTS)):
             if getattr(self, name) not in choices:
                 raise MpcError(f"mpc: {name} must be one of {', '.join(choices)}, "
                                f"got {getattr(self, name)!r}")
@@ -271,6 +296,10 @@ class MpcStats:
     relaxed: list[float] = field(default_factory=list)
     # [s] times the RTI's QP failed with qrqp and OSQP solved it
     qp_retries: list[float] = field(default_factory=list)
+    # [s] times a converged Fatrop step failed and IPOPT solved it (resolve)
+    resolved: list[float] = field(default_factory=list)
+    # [s] times the solve from the cold guess found the plan of lower cost (cold_start)
+    cold: list[float] = field(default_factory=list)
     # [s] times a converged step's solver failed and the RTI's QP step was applied (rescue)
     rescued: list[float] = field(default_factory=list)
     status: list[str] = field(default_factory=list)
@@ -662,8 +691,11 @@ class ArmMpc:
         rti = _rti_qp_data(opti.x, opti.p, opti.g, terms) if s.mode == "rti" else None
         # what the converged mode's rescue builds the QP from, when it is first needed
         self._qp_parts = (opti.x, opti.p, opti.g, terms)
+        self._nlp = nlp  # what the resolve builds IPOPT on, at the first Fatrop failure
+        self._resolver: ca.Function | None = None
         self._qps: dict[str, ca.Function] = {}  # the RTI's QP solvers, by plugin
         self.compiled, self.codegen_note = False, "codegen off"
+        self._library_key: tuple[str, bytes] | None = None
         solver = self._rti = None
         if s.codegen == "auto" and os.environ.get("UAVARM_MPC_CODEGEN", "").lower() == "off":
             self.codegen_note = "codegen off ($UAVARM_MPC_CODEGEN)"
@@ -673,6 +705,7 @@ class ArmMpc:
             tag, identity = _robot_tag(robot, s.library)
             if param:
                 identity += bytes(self._zeros)
+            self._library_key = (tag, identity)
             lib, self.codegen_note = _compile(functions, (tag, identity),
                                               cache_dir(s) / "mpc", s.cache_keep)
             if lib is not None:
@@ -699,6 +732,10 @@ class ArmMpc:
         self._ng = self._lbg0.size
         self._joint_rows = _joint_rows(self._lbg0, self._ubg0, N, nx, n, robot)
         self._no_lam = ca.DM.zeros(self._ng)
+        self._cold = ca.DM.zeros(self._nz)  # the cold guess: every variable 0 (x0 set)
+        # the last step found no solution: its warm start is stale, and Fatrop was seen not to
+        # return from such a one (the resolve's IPOPT alone solves the next step)
+        self._stale = False
         # the wrapped solve of each warm-start shift (and whether the joint limits are left out)
         self._solves: dict[tuple[int, bool], ca.Function] = {}
         self._lam_g: ca.DM | None = None
@@ -715,6 +752,7 @@ class ArmMpc:
     def reset(self) -> None:
         """Forget the last plan and the applied torque (a new run)."""
         self._plan_z = self._plan_tau = self._lam_g = self._tau_last = None
+        self._stale = False
         self.stats = MpcStats()
 
     # ------------------------------------------------------------------ parameters
@@ -805,6 +843,33 @@ class ArmMpc:
         if self._rti is None:
             self._rti = _rti_qp_data(*self._qp_parts).expand()
 
+    def _ipopt(self) -> ca.Function:
+        """IPOPT on the same NLP with its exact Hessian, the resolve of a failed Fatrop step
+        (built at the first failure; compiled and cached as the NLP is, when it is)."""
+        if self._resolver is not None:
+            return self._resolver
+        s = self.settings
+        opts = {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes",
+                "ipopt.max_iter": s.max_iter, "ipopt.tol": s.tol,
+                "ipopt.warm_start_init_point": "yes"}
+        solver = None
+        if self.compiled and self._library_key is not None:
+            tag, identity = self._library_key
+            lib, note = _compile(_nlp_functions(ca.nlpsol("arm_mpc_ipopt", "ipopt", self._nlp,
+                                                          opts)),
+                                 (tag, identity + b"\nresolve: ipopt, exact Hessian"),
+                                 cache_dir(s) / "mpc", s.cache_keep)
+            log.info("mpc: the resolve's IPOPT: %s", note)
+            if lib is not None:
+                try:
+                    solver = ca.nlpsol("arm_mpc_ipopt", "ipopt", str(lib), opts)
+                except RuntimeError:
+                    solver = None
+        if solver is None:
+            solver = ca.nlpsol("arm_mpc_ipopt", "ipopt", self._nlp, dict(opts, expand=True))
+        self._resolver = solver
+        return solver
+
     def _qp(self, plugin: str) -> ca.Function:
         """The QP solver ``plugin`` on the sparsity of the RTI's QP (built once)."""
         if plugin not in self._qps:
@@ -825,7 +890,7 @@ class ArmMpc:
         fn = self._solves.get((m, kind))
         if fn is not None:
             return fn
-        if kind != "nlp":
+        if kind.startswith("qp"):
             self._ensure_qp()
         relaxed = kind == "qp-relaxed"
         N, nx, n, nz = self._N, self._nx, self.n, self._nz
@@ -847,13 +912,16 @@ class ArmMpc:
         lbg, ubg = ca.MX(ca.DM(lbg0)), ca.MX(ca.DM(ubg0))
         lbg[self._jl[0].tolist()] = p[self._jl[1].tolist()]
         ubg[self._ju[0].tolist()] = p[self._ju[1].tolist()]
-        if kind != "nlp":  # one Gauss-Newton SQP step from the shifted plan
+        if kind.startswith("qp"):  # one Gauss-Newton SQP step from the shifted plan
             H, grad, g, A = self._rti(z0, p)
             # qp, qp-relaxed: the settings' QP solver; qp-osqp: OSQP, the retry where qrqp
             # hits its iteration limit or returns NaN
             plugin = "osqp" if kind == "qp-osqp" else self.settings.qp_solver
             sol = self._qp(plugin)(h=H, g=grad, a=A, lba=lbg - g, uba=ubg - g)
             zs, lam_out = z0 + sol["x"], sol["lam_a"]
+        elif kind == "nlp-ipopt":  # the resolve of a failed Fatrop step
+            sol = self._ipopt()(x0=z0, p=p, lbg=lbg, ubg=ubg, lam_g0=lam)
+            zs, lam_out = sol["x"], sol["lam_g"]
         else:
             sol = self._solver(x0=z0, p=p, lbg=lbg, ubg=ubg,
                                lam_g0=lam if self.settings.solver == "ipopt" else 0)
@@ -868,7 +936,8 @@ class ArmMpc:
         active_tau = ca.sum1(ca.sum2(ca.fabs(plan) >= ca.repmat(eff, 1, N) - ACTIVE_TORQUE))
         active_q = ca.sum1(ca.sum2((q <= ca.repmat(lo, 1, N) + ACTIVE_JOINT)
                                    + (q >= ca.repmat(hi, 1, N) - ACTIVE_JOINT)))
-        head = ca.vertcat(plan[:, 0], ca.sum1(ca.sum2(plan)), active_tau, active_q)
+        head = ca.vertcat(plan[:, 0], ca.sum1(ca.sum2(plan)), active_tau, active_q,
+                          sol["f"] if kind.startswith("nlp") else 0)
         fn = ca.Function(f"arm_mpc_step_{m}", [w, z, lam], [zs, lam_out, plan, head],
                          ["w", "z", "lam_g0"], ["x", "lam_g", "plan", "head"])
         self._solves[(m, kind)] = fn
@@ -915,40 +984,26 @@ class ArmMpc:
         # the RTI's step (rescue, counted in stats.rescued) before it falls back
         qps = ("qp", "qp-osqp", "qp-relaxed") if s.qp_solver != "osqp" else \
             ("qp", "qp-relaxed")
-        kinds = qps if s.mode == "rti" else ("nlp", *qps) if s.rescue else ("nlp",)
-        first = None
-        for kind in kinds:
-            try:
-                solve = self._solve(m, kind)
-                z, lam_g, plan, head = solve.call([w, z0, lam])
-                stats = solve.stats()
-                if kind != "nlp":  # one SQP iteration: the QP's own success
-                    stats = dict(stats, iter_count=1)
-                ok = bool(stats.get("success", False))
-                status = str(stats.get("return_status", ""))
-                if not isinstance(stats.get("return_status"), str):  # Fatrop's flag: a number
-                    status = f"{stats.get('unified_return_status', '')} (flag {status})"
-                if ok and not math.isfinite(head.nonzeros()[n]):
-                    ok, status = False, f"{status} with a non-finite plan"
-            except RuntimeError as exc:  # an exception inside the solver or a callback
-                stats, ok = {}, False
-                status = f"exception: {str(exc).strip().splitlines()[-1]}"
-            if first is None:
-                first = (status, int(stats.get("iter_count", -1)))
-            if ok:
-                if kind == "qp-relaxed":
-                    self.stats.relaxed.append(t)
-                if kind == "qp-osqp":
-                    self.stats.qp_retries.append(t)
-                if s.mode == "converged" and kind != "nlp":
-                    self.stats.rescued.append(t)
-                break
-        iters = int(stats.get("iter_count", -1))
-        if not ok:  # the first solver's status and iterations
-            status, iters = first
+        if s.mode == "rti":
+            kinds = qps
+        else:
+            kinds = ("nlp", "nlp-ipopt") if s.resolve and s.solver == "fatrop" else ("nlp",)
+            if kinds[1:] and self._stale:  # no solution at the last step: IPOPT alone
+                kinds = kinds[1:]
+            if s.rescue:
+                kinds += qps
+        ok, status, iters, stats, out = self._attempt(t, kinds, m, w, z0, lam)
+        if ok and s.mode == "converged" and s.cold_start == "binding" and \
+                (out[3][n + 1] > 0 or out[3][n + 2] > 0):
+            # a bound binds: the solve from the cold guess too, the plan of lower cost kept
+            cold = self._attempt(t, kinds, 0, w, self._cold, self._no_lam)
+            if cold[0] and cold[4][3][n + 3] < out[3][n + 3]:
+                ok, status, iters, stats, out = cold
+                self.stats.cold.append(t)
+        z, lam_g, plan, head = out
+        self._stale = not ok
         active = (0, 0)
         if ok:
-            head = head.nonzeros()
             active = (int(head[n + 1]), int(head[n + 2]))
             if math.isfinite(head[n]):
                 self._plan_z, self._plan_tau, self._plan_t0 = z, plan, t
@@ -962,7 +1017,7 @@ class ArmMpc:
         self._tau_last = tau
         self.stats.wall_s.append(time.perf_counter() - began)
         self.stats.cpu_s.append(time.process_time() - began_cpu)
-        inner = stats.get("fatrop", {}).get("time_total") if s.solver == "fatrop" else \
+        inner = stats["fatrop"].get("time_total") if "fatrop" in stats else \
             sum(v for k, v in stats.items() if k.startswith("t_wall_")) or None
         self.stats.solver_s.append(float(inner) if inner is not None else float("nan"))
         self.stats.iterations.append(iters)
@@ -970,6 +1025,44 @@ class ArmMpc:
         self.stats.active_joint.append(active[1])
         self.stats.status.append(status)
         return tau.copy()
+
+    def _attempt(self, t: float, kinds: tuple[str, ...], m: int, w: NDArray, z0: ca.DM,
+                 lam: ca.DM) -> tuple[bool, str, int, dict, tuple]:
+        """The solves of ``kinds`` in turn from the guess ``z0`` (shifted by m), up to the
+        first that succeeds: (success, status, iterations, the solver's stats, (z, lam_g,
+        plan, head as a list)); on failure the first solver's status and iterations."""
+        n, first, out = self.n, None, None
+        for kind in kinds:
+            try:
+                solve = self._solve(m, kind)
+                z, lam_g, plan, head = solve.call([w, z0, lam])
+                head = head.nonzeros()
+                stats = solve.stats()
+                if kind.startswith("qp"):  # one SQP iteration: the QP's own success
+                    stats = dict(stats, iter_count=1)
+                ok = bool(stats.get("success", False))
+                status = str(stats.get("return_status", ""))
+                if not isinstance(stats.get("return_status"), str):  # Fatrop's flag: a number
+                    status = f"{stats.get('unified_return_status', '')} (flag {status})"
+                if ok and not math.isfinite(head[n]):
+                    ok, status = False, f"{status} with a non-finite plan"
+            except RuntimeError as exc:  # an exception inside the solver or a callback
+                stats, ok = {}, False
+                status = f"exception: {str(exc).strip().splitlines()[-1]}"
+            if first is None:
+                first = (status, int(stats.get("iter_count", -1)))
+            if ok:
+                out = (z, lam_g, plan, head)
+                if kind == "qp-relaxed":
+                    self.stats.relaxed.append(t)
+                if kind == "qp-osqp":
+                    self.stats.qp_retries.append(t)
+                if kind == "nlp-ipopt":
+                    self.stats.resolved.append(t)
+                if self.settings.mode == "converged" and kind.startswith("qp"):
+                    self.stats.rescued.append(t)
+                return True, status, int(stats.get("iter_count", -1)), stats, out
+        return False, first[0], first[1], stats, (None, None, None, None)
 
     def _fallback(self, t: float, q_arm: NDArray, pose: NDArray, status: str,
                   iters: int) -> NDArray[np.float64]:
