@@ -6,9 +6,12 @@ All run the same closed loop, simulated on the full Pinocchio model at 1 kHz (``
 for ``--seconds``. The reference solves the same problem (same settings, same robot) from a
 cold start with IPOPT on MX, in the same run.
 
-``cases``: each case runs today's converged mode (per-variant library), the converged mode with
-one library per arm size (the default), the real-time iteration (``mode="rti"``, with qrqp, the
-default, and with OSQP) and the reference:
+``cases``: each case runs the converged mode with a per-variant library, the converged mode with
+one library per arm size (the default), the converged mode with Fatrop alone (``resolve=False``:
+no IPOPT resolve of a failed Fatrop step, as before the resolve), the real-time iteration
+(``mode="rti"``: with the QP solver chosen per step, the default; with qrqp throughout; with OSQP
+throughout) and the reference; ``rti_goal`` says per case whether each RTI run's RMSE is within
+10 % of the converged mode's:
 
 * ``default``: the default variant under the default scenario's ridge, on a prescribed base;
 * ``heavy arm x2``: the arm's masses and inertias doubled, on a fast swing of the target from
@@ -23,8 +26,10 @@ default, and with OSQP) and the reference:
 Per run: the share of steps whose plan holds a bound active (any, torque, joint: a torque within
 1e-3 N m of its limit, a joint within 1 mrad of its limit, anywhere in the plan), per-step wall
 time (median, p95; Python included), the process's CPU time per step, iterations, fallbacks,
-the tracking RMSE, the RMSE of the EE path against the reference's EE path, and the ratios of
-the median step to the reference's and to today's converged step, both measured in this run.
+resolves (Fatrop steps IPOPT solved), the tracking RMSE, the RMSE of the EE path against the
+reference's EE path, and the ratios of the median step to the reference's and to the
+per-variant converged step, both measured in this run. Each run is a child process whose
+standard output goes to standard error, so the script's standard output is its JSON alone.
 
 ``interleaved``: the step-time ratios of the variants that differ only in speed, measured on
 the same inputs one step after the other (each variant keeps its own warm start), so that a
@@ -44,6 +49,7 @@ import argparse
 import json
 import math
 import multiprocessing
+import os
 import time
 
 import numpy as np
@@ -104,14 +110,18 @@ RUNS = (  # name, settings, base mode
 )
 REFERENCE = RUNS[-1][0]
 
-TODAY = "converged, per-variant library (as before)"
+TODAY = "converged, per-variant library"
 MODES = (  # name, settings (None: the reference)
     (TODAY, MpcSettings(library="per-variant")),
     ("converged", MpcSettings()),
-    ("rti", MpcSettings(mode="rti")),
+    # Fatrop without the resolve: the converged mode as it was before it
+    ("converged, Fatrop alone", MpcSettings(resolve=False)),
+    ("rti", MpcSettings(mode="rti")),  # the QP solver chosen per step (auto)
+    ("rti, qrqp", MpcSettings(mode="rti", qp_solver="qrqp")),
     ("rti, osqp", MpcSettings(mode="rti", qp_solver="osqp")),
     ("reference Opti+IPOPT", None),
 )
+RTI_GOAL = 1.1  # the RTI's RMSE within 10 % of the converged mode's
 CASES = (  # name, arm mass factor, target (ridge | swing: (deg, s)), base mode, pose filter
     ("default", 1.0, "ridge", "prescribed", False),
     ("heavy arm x2", 2.0, (90.0, 4.0), "prescribed", False),
@@ -166,12 +176,15 @@ def _shares(counts) -> dict:
 
 def bench_run(robot, target, base, settings: MpcSettings, mode: str, reference: bool,
               seconds: float, disturbance: Disturbance | None = None,
-              sim: SimSettings | None = None) -> tuple[dict, np.ndarray]:
-    """One closed loop of ``seconds``: its figures (JSON-ready) and the EE path."""
+              sim: SimSettings | None = None, ready=None) -> tuple[dict, np.ndarray]:
+    """One closed loop of ``seconds``: its figures (JSON-ready) and the EE path. ``ready()``
+    is called once the controller is built (compiled), before the loop."""
     began = time.perf_counter()
     arm = _Reference(robot, target, base, settings) if reference else \
         MpcArm(robot, target, base, settings)
     setup = time.perf_counter() - began
+    if ready is not None:
+        ready()
     _start(arm, robot, target, base)
     sim = sim or SimSettings(base_mode=mode)
     res = simulate(robot, base, target, arm, sim, disturbance, duration=seconds)
@@ -195,6 +208,7 @@ def bench_run(robot, target, base, settings: MpcSettings, mode: str, reference: 
         row["iterations_max"] = int(np.max(st.iterations[1:]))
         row["fallbacks"] = len(st.fallbacks)
         row["rescued"] = len(st.rescued)
+        row["resolved"] = len(st.resolved)
         row["relaxed"] = len(st.relaxed)
         row["qp_retries"] = len(st.qp_retries)
     row["step_median_ms"] = float(np.median(wall) * 1e3)
@@ -203,26 +217,31 @@ def bench_run(robot, target, base, settings: MpcSettings, mode: str, reference: 
 
 
 RUN_TIMEOUT_S = 120.0  # a run that has not returned by then is reported as hung
+SETUP_TIMEOUT_S = 1200.0  # building the controller (a first compile) may take this long
 
 
 def _guarded(fn, *args):
-    """``fn(*args)`` in a forked process: its result, or None when it has not returned within
-    RUN_TIMEOUT_S (Fatrop, CasADi 3.8.2, was seen not to return from some solves of the swing
-    cases)."""
+    """``fn(*args, ready=...)`` in a forked process: its result, or None when the run has not
+    returned within RUN_TIMEOUT_S of the controller being built (Fatrop, CasADi 3.8.2, was
+    seen not to return from some solves of the swing cases). The child's standard output
+    goes to its standard error, so that what solvers print there (OSQP prints its errors)
+    leaves this script's JSON alone."""
     ctx = multiprocessing.get_context("fork")
     recv, send = ctx.Pipe(duplex=False)
 
     def child():
-        send.send(fn(*args))
+        os.dup2(2, 1)
+        send.send(fn(*args, ready=lambda: send.send("ready")))
 
     proc = ctx.Process(target=child)
     proc.start()
-    ready = recv.poll(RUN_TIMEOUT_S)
+    out = None
     try:
-        out = recv.recv() if ready else None
+        if recv.poll(SETUP_TIMEOUT_S) and recv.recv() == "ready" and recv.poll(RUN_TIMEOUT_S):
+            out = recv.recv()
     except EOFError:  # the process ended without a result
         out = None
-    if not ready:
+    if proc.is_alive():
         proc.kill()
     proc.join()
     return out
@@ -258,7 +277,14 @@ def run_cases(seconds: float) -> dict:
             row["step_vs_today_converged"] = row["step_median_ms"] / runs[TODAY]["step_median_ms"]
             if "rmse_m" in runs["converged"]:
                 row["rmse_vs_converged"] = row["rmse_m"] / runs["converged"]["rmse_m"]
-        out[case] = {"arm_mass_factor": factor,
+        conv = runs["converged"].get("rmse_m")
+        goal = {name: (f"within {RTI_GOAL - 1:.0%} of the converged mode's RMSE"
+                       if runs[name]["rmse_m"] <= RTI_GOAL * conv else
+                       f"NOT within {RTI_GOAL - 1:.0%}: {runs[name]['rmse_m'] / conv:.2f}x "
+                       f"the converged mode's RMSE")
+                for name in runs if name.startswith("rti") and "rmse_m" in runs[name]
+                and conv is not None}
+        out[case] = {"arm_mass_factor": factor, "rti_goal": goal,
                      "target": kind if kind == "ridge" else f"swing {kind[0]:g} deg, {kind[1]:g} s",
                      "base_mode": mode,
                      "pose_filter": pose_filter, "runs": runs}

@@ -169,7 +169,7 @@ HESSIANS = ("gauss-newton", "exact")
 MODES = ("converged", "rti")
 # the RTI's QP (CasADi conic plugins; Fatrop's conic refused our stage structure, CasADi
 # 3.8.2, and HPIPM needs it stated by hand)
-QP_SOLVERS = ("qrqp", "osqp")
+QP_SOLVERS = ("auto", "qrqp", "osqp")
 LIBRARIES = ("per-arm-size", "per-variant")
 COLD_STARTS = ("binding", "never")
 ACTIVE_TORQUE = 1e-3  # [N m] a torque this close to its limit counts as an active bound
@@ -225,8 +225,9 @@ class MpcSettings:
     # SQP step per control step (a QP of the problem linearised at the shifted last plan,
     # solved by qp_solver), from the plan the last step left
     mode: str = "converged"
-    # the RTI's QP solver: qrqp (CasADi's active-set QP on sparse QR) | osqp (ADMM)
-    qp_solver: str = "qrqp"
+    # the RTI's QP solver: auto (qrqp while the last plan holds no bound active, else osqp) |
+    # qrqp (CasADi's active-set QP on sparse QR) | osqp (ADMM)
+    qp_solver: str = "auto"
     # per-arm-size: the arm's numbers (masses, inertias, offsets, gravity) are parameters of
     # the NLP, so one compiled library serves every robot with that many joints |
     # per-variant: they are constants of the NLP, one library per robot
@@ -735,7 +736,7 @@ class ArmMpc:
         self._cold = ca.DM.zeros(self._nz)  # the cold guess: every variable 0 (x0 set)
         # the last step found no solution: its warm start is stale, and Fatrop was seen not to
         # return from such a one (the resolve's IPOPT alone solves the next step)
-        self._stale = False
+        self._stale = self._binding = False
         # the wrapped solve of each warm-start shift (and whether the joint limits are left out)
         self._solves: dict[tuple[int, bool], ca.Function] = {}
         self._lam_g: ca.DM | None = None
@@ -752,7 +753,7 @@ class ArmMpc:
     def reset(self) -> None:
         """Forget the last plan and the applied torque (a new run)."""
         self._plan_z = self._plan_tau = self._lam_g = self._tau_last = None
-        self._stale = False
+        self._stale = self._binding = False
         self.stats = MpcStats()
 
     # ------------------------------------------------------------------ parameters
@@ -917,6 +918,8 @@ class ArmMpc:
             # qp, qp-relaxed: the settings' QP solver; qp-osqp: OSQP, the retry where qrqp
             # hits its iteration limit or returns NaN
             plugin = "osqp" if kind == "qp-osqp" else self.settings.qp_solver
+            if plugin == "auto":  # qrqp; OSQP is the kind qp-osqp
+                plugin = "qrqp"
             sol = self._qp(plugin)(h=H, g=grad, a=A, lba=lbg - g, uba=ubg - g)
             zs, lam_out = z0 + sol["x"], sol["lam_a"]
         elif kind == "nlp-ipopt":  # the resolve of a failed Fatrop step
@@ -982,8 +985,9 @@ class ArmMpc:
         # limits bind: then the same QP without the joint limits of the plan (the torque
         # limits stay), counted in stats.relaxed; a converged step whose solver fails takes
         # the RTI's step (rescue, counted in stats.rescued) before it falls back
-        qps = ("qp", "qp-osqp", "qp-relaxed") if s.qp_solver != "osqp" else \
-            ("qp", "qp-relaxed")
+        # auto: OSQP where the last plan held a bound active (qrqp was not stable there)
+        osqp = s.qp_solver == "osqp" or (s.qp_solver == "auto" and self._binding)
+        qps = ("qp-osqp", "qp-relaxed") if osqp else ("qp", "qp-osqp", "qp-relaxed")
         if s.mode == "rti":
             kinds = qps
         else:
@@ -1002,6 +1006,7 @@ class ArmMpc:
                 self.stats.cold.append(t)
         z, lam_g, plan, head = out
         self._stale = not ok
+        self._binding = not ok or head[n + 1] > 0 or head[n + 2] > 0
         active = (0, 0)
         if ok:
             active = (int(head[n + 1]), int(head[n + 2]))
@@ -1055,7 +1060,7 @@ class ArmMpc:
                 out = (z, lam_g, plan, head)
                 if kind == "qp-relaxed":
                     self.stats.relaxed.append(t)
-                if kind == "qp-osqp":
+                if kind == "qp-osqp" and kind != kinds[0]:
                     self.stats.qp_retries.append(t)
                 if kind == "nlp-ipopt":
                     self.stats.resolved.append(t)
