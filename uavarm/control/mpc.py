@@ -87,16 +87,16 @@ whose problem has no feasible point (53 of 60 steps fell back).
 **Real-time iteration.** With ``mode="rti"`` a step does not iterate: it linearises the
 problem once at the last plan shifted to the current knot (the constraints and the cost's
 residuals, so the QP's Hessian is the Gauss-Newton one) and applies the solution of that one
-QP (``qp_solver``: CasADi's active-set ``qrqp``, the fastest measured, or ``osqp``, slower
-but the one of the two that stayed stable on the benchmark's swing to the shoulder limit). The
+QP (``qp_solver``: CasADi's active-set ``qrqp``, the fastest measured; ``osqp``, slower but
+the one of the two that stayed stable on the benchmark's swing to the shoulder limit; or
+``auto``, the default: qrqp while the last plan holds no bound active, OSQP once it does). The
 next step starts from this plan, so over the steps the iterations of a converged solve are
 spread over the control periods. Where the joint limits bind, the linearised QP can have no
 feasible point though the problem has one, and qrqp can hit its iteration limit or return
 NaN on it: the step then solves the same QP with OSQP (``stats.qp_retries``), and if that
 fails too, without the plan's joint limits (the torque limits stay; ``stats.relaxed``). With
-``rescue`` the same QP step rescues a converged step whose solver fails (Fatrop fails to converge in
-many steps of the benchmark's binding swings, where IPOPT does not): it is applied before
-the fallback and counted in ``stats.rescued``. It is off by default: on the swing to the
+``rescue`` the same QP step rescues a converged step whose solvers fail (Fatrop, and IPOPT in
+the resolve below): it is applied before the fallback and counted in ``stats.rescued``. It is off by default: on the swing to the
 shoulder limit Fatrop once did not return from the warm start a rescued step had left.
 
 **One compiled solver per arm size.** By default (``library="per-arm-size"``) the robot's
