@@ -96,8 +96,9 @@ feasible point though the problem has one, and qrqp can hit its iteration limit 
 NaN on it: the step then solves the same QP with OSQP (``stats.qp_retries``), and if that
 fails too, without the plan's joint limits (the torque limits stay; ``stats.relaxed``). With
 ``rescue`` the same QP step rescues a converged step whose solvers fail (Fatrop, and IPOPT in
-the resolve below): it is applied before the fallback and counted in ``stats.rescued``. It is off by default: on the swing to the
-shoulder limit Fatrop once did not return from the warm start a rescued step had left.
+the resolve below): it is applied before the fallback and counted in ``stats.rescued``. It
+is off by default: on the swing to the shoulder limit Fatrop once did not return from the
+warm start a rescued step had left.
 
 **One compiled solver per arm size.** By default (``library="per-arm-size"``) the robot's
 numbers (each body's offset, angle, axis sign, mass, centre of mass and inertia, the EE
