@@ -245,6 +245,10 @@ class MpcSettings:
     # a converged Fatrop step that fails is solved again by IPOPT (exact Hessian) on the same
     # problem from the same warm start before the rescue and the fallback (module docstring)
     resolve: bool = True
+    # with the resolve, Fatrop stops after this many iterations and IPOPT takes the step over
+    # (on the benchmark's binding swings Fatrop's solves that converged took at most 31, its
+    # failures at least 36)
+    resolve_after: int = 40
     # binding: a converged step whose plan holds a bound active is solved again from the cold
     # guess (every variable 0 but the initial state) and the plan of lower cost applied
     # (module docstring) | never
@@ -260,8 +264,10 @@ class MpcSettings:
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0.0):
                 raise MpcError(f"mpc: {name} must be >= 0, got {v!r}")
-        if not (isinstance(self.max_iter, int) and self.max_iter >= 1):
-            raise MpcError(f"mpc: max_iter must be an integer >= 1, got {self.max_iter!r}")
+        for name in ("max_iter", "resolve_after"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and v >= 1):
+                raise MpcError(f"mpc: {name} must be an integer >= 1, got {v!r}")
         if not (isinstance(self.tol, int | float) and math.isfinite(self.tol) and self.tol > 0):
             raise MpcError(f"mpc: tol must be > 0, got {self.tol!r}")
         if not (isinstance(self.cache_keep, int) and self.cache_keep >= 1):
@@ -288,6 +294,8 @@ class MpcStats:
     cpu_s: list[float] = field(default_factory=list)
     # [s] inside the NLP solver (Fatrop's own total; IPOPT: the time in the NLP's functions)
     solver_s: list[float] = field(default_factory=list)
+    # the iterations of the solve whose plan is applied (a resolved step: IPOPT's), or of the
+    # first solver when none succeeded
     iterations: list[int] = field(default_factory=list)
     # bounds the step's plan holds active: torques within ACTIVE_TORQUE of their limit (knots
     # 0 to N - 1), joint angles within ACTIVE_JOINT of theirs (knots 1 to N)
@@ -678,7 +686,9 @@ class ArmMpc:
             ca.Function("plan", [opti.x, opti.p], [ca.horzcat(*torques)]).expand()
         if s.solver == "fatrop":
             opts = {"structure_detection": "auto", "equality": equality, "print_time": False,
-                    "fatrop.print_level": 0, "fatrop.max_iter": s.max_iter,
+                    "fatrop.print_level": 0,
+                    "fatrop.max_iter": min(s.max_iter, s.resolve_after) if s.resolve else
+                    s.max_iter,
                     "fatrop.tol": s.tol,
                     # warm-started from the shifted plan, near the optimum: a small initial
                     # barrier parameter saves an iteration (5 -> 4 on the default scenario)
