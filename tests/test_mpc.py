@@ -40,7 +40,8 @@ def _base(target: targets.Target, offset=(0.0, -0.6)) -> BaseTrajectory:
     (dict(integrator="euler"), "integrator"), (dict(base_prediction="shift"), "base_prediction"),
     (dict(codegen="yes"), "codegen"), (dict(max_iter=0), "max_iter"),
     (dict(base_pitch_hz=-2.0), "base_pitch_hz"), (dict(hessian="bfgs"), "hessian"),
-    (dict(mode="sqp"), "mode"), (dict(qp_solver="hpipm"), "qp_solver"),
+    (dict(mode="sqp"), "mode"), (dict(resolve_after=0), "resolve_after"),
+    (dict(cold_start="always"), "cold_start"), (dict(qp_solver="hpipm"), "qp_solver"),
     (dict(library="shared"), "library"), (dict(cache_keep=0), "cache_keep"),
     (dict(cache=""), "cache")])
 def test_bad_settings(kw, pattern):
