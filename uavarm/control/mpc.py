@@ -77,7 +77,9 @@ Hessian changed the count. So with ``resolve`` (the default) a Fatrop step that 
 again by IPOPT with the exact Hessian, on the same problem and from the same warm start
 (compiled and cached beside Fatrop's library at the first failure; ``stats.resolved``), and
 its plan warm-starts the next Fatrop step; after a step that found no solution at all, the
-next step is IPOPT's alone. The converged solves are local: from the shifted plan they can
+next step is IPOPT's alone. With the resolve Fatrop stops after ``resolve_after`` (40)
+iterations: on those swings its solves that converged took at most 31, its failures at
+least 36. The converged solves are local: from the shifted plan they can
 stay in a local minimum that a cold start leaves (on the heavy arm's swing the solve from
 every variable 0 found a lower cost in 10 of 60 steps). ``cold_start="binding"`` solves a
 step whose plan holds a bound active from that cold guess too and keeps the plan of lower
