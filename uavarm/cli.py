@@ -545,7 +545,8 @@ def cmd_track(args: argparse.Namespace) -> int:
         if c is not None:
             print(f"  mpc: {c['step_median_ms']:.2f} ms per step (median; p95 "
                   f"{c['step_p95_ms']:.2f} ms), {c['iterations_median']:.0f} iterations, "
-                  f"{c['fallbacks']} fallbacks; {c['codegen']}")
+                  f"{c['fallbacks']} fallbacks, {c['resolved']} steps resolved by IPOPT; "
+                  f"{c['codegen']}")
             for line in c["fallback_events"][:3]:
                 print(f"  {line}")
             if len(c["fallback_events"]) > 3:

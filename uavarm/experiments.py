@@ -172,7 +172,7 @@ class TrackResult:
 def mpc_figures(arm) -> dict[str, Any] | None:
     """Solver figures of an :class:`~uavarm.control.mpc.MpcArm` after a run (None for another
     controller): step and solver time per step [ms], iterations, fallbacks and their lines,
-    and how the solver was built."""
+    the steps IPOPT resolved after Fatrop failed, and how the solver was built."""
     mpc = getattr(arm, "mpc", None)
     if mpc is None or not mpc.stats.wall_s:
         return None
@@ -184,6 +184,7 @@ def mpc_figures(arm) -> dict[str, Any] | None:
             "solver_median_ms": 1e3 * float(np.nanmedian(solver)) if np.any(
                 np.isfinite(solver)) else None,
             "iterations_median": float(np.median(st.iterations)), "fallbacks": len(st.fallbacks),
+            "resolved": len(st.resolved),
             "fallback_events": list(st.events), "compiled": mpc.compiled,
             "codegen": mpc.codegen_note, "setup_s": mpc.setup_s}
 
