@@ -72,8 +72,8 @@ shift), so the arrays cross between Python and CasADi once per step (a crossing 
 (the benchmark's swings: 23-28 of 60 steps, status unknown after ``max_iter`` or an early stop
 in its restoration phase), where IPOPT on the same problem converges on every step; and from a
 warm start that is far from feasible (the plan of a step that failed, shifted) it was seen not
-to return at all. Neither its barrier start (``mu_init``), nor scaling the cost, nor the exact
-Hessian changed the count. So with ``resolve`` (the default) a Fatrop step that fails is solved
+to return at all. Neither its barrier start (``mu_init``), its bound push, scaling the cost,
+the exact Hessian, nor a dynamically feasible warm start changed the count. So with ``resolve`` (the default) a Fatrop step that fails is solved
 again by IPOPT with the exact Hessian, on the same problem and from the same warm start
 (compiled and cached beside Fatrop's library at the first failure; ``stats.resolved``), and
 its plan warm-starts the next Fatrop step; after a step that found no solution at all, the
