@@ -73,10 +73,11 @@ shift), so the arrays cross between Python and CasADi once per step (a crossing 
 in its restoration phase), where IPOPT on the same problem converges on every step; and from a
 warm start that is far from feasible (the plan of a step that failed, shifted) it was seen not
 to return at all. Neither its barrier start (``mu_init``), its bound push, scaling the cost,
-the exact Hessian, nor a dynamically feasible warm start changed the count. So with ``resolve`` (the default) a Fatrop step that fails is solved
-again by IPOPT with the exact Hessian, on the same problem and from the same warm start
-(compiled and cached beside Fatrop's library at the first failure; ``stats.resolved``), and
-its plan warm-starts the next Fatrop step; after a step that found no solution at all, the
+the exact Hessian, nor a dynamically feasible warm start changed the count. So with
+``resolve`` (the default) a Fatrop step that fails is solved again by IPOPT with the exact
+Hessian, on the same problem and from the same warm start (compiled and cached beside
+Fatrop's library at the first failure; ``stats.resolved``), and its plan warm-starts the next
+Fatrop step; after a step that found no solution at all, the
 next step is IPOPT's alone. With the resolve Fatrop stops after ``resolve_after`` (40)
 iterations: on those swings its solves that converged took at most 31, its failures at
 least 36. The converged solves are local: from the shifted plan they can
