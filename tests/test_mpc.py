@@ -41,6 +41,7 @@ def _base(target: targets.Target, offset=(0.0, -0.6)) -> BaseTrajectory:
     (dict(codegen="yes"), "codegen"), (dict(max_iter=0), "max_iter"),
     (dict(base_pitch_hz=-2.0), "base_pitch_hz"), (dict(hessian="bfgs"), "hessian"),
     (dict(mode="sqp"), "mode"), (dict(resolve_after=0), "resolve_after"),
+    (dict(resolve_backoff=-1), "resolve_backoff"),
     (dict(cold_start="always"), "cold_start"), (dict(qp_solver="hpipm"), "qp_solver"),
     (dict(library="shared"), "library"), (dict(cache_keep=0), "cache_keep"),
     (dict(cache=""), "cache")])

@@ -80,9 +80,12 @@ Fatrop's library at the first failure; ``stats.resolved``), and its plan warm-st
 Fatrop step; after a step that found no solution at all, the
 next step is IPOPT's alone. With the resolve Fatrop stops after ``resolve_after`` (40)
 iterations: on those swings its solves that converged took at most 31, its failures at
-least 36. The converged solves are local: from the shifted plan they can
-stay in a local minimum that a cold start leaves (on the heavy arm's swing the solve from
-every variable 0 found a lower cost in 10 of 60 steps). ``cold_start="binding"`` solves a
+least 36. Its failures come in runs (while the limits bind), so after a failure Fatrop backs
+off: the next 1, 2, 4, ... steps, up to ``resolve_backoff`` (8), go to IPOPT alone, the
+back-off doubling at each further failure and ending at a success. The converged solves
+are local: from the shifted plan they can stay in a local minimum that a cold start leaves
+(on the heavy arm's swing the solve from every variable 0 found a lower cost in 10 of 60
+steps). ``cold_start="binding"`` solves a
 step whose plan holds a bound active from that cold guess too and keeps the plan of lower
 cost; it is off by default: on the swing to the shoulder limit it led the arm into states
 whose problem has no feasible point (53 of 60 steps fell back).
@@ -252,6 +255,10 @@ class MpcSettings:
     # (on the benchmark's binding swings Fatrop's solves that converged took at most 31, its
     # failures at least 36)
     resolve_after: int = 40
+    # with the resolve, after a step where Fatrop failed the next 1, 2, 4, ... (up to this
+    # many) steps go to IPOPT alone, doubling while Fatrop keeps failing (its failures come in
+    # runs where the limits bind); 0: Fatrop tries every step
+    resolve_backoff: int = 8
     # binding: a converged step whose plan holds a bound active is solved again from the cold
     # guess (every variable 0 but the initial state) and the plan of lower cost applied
     # (module docstring) | never
@@ -271,6 +278,9 @@ class MpcSettings:
             v = getattr(self, name)
             if not (isinstance(v, int) and v >= 1):
                 raise MpcError(f"mpc: {name} must be an integer >= 1, got {v!r}")
+        if not (isinstance(self.resolve_backoff, int) and self.resolve_backoff >= 0):
+            raise MpcError(f"mpc: resolve_backoff must be an integer >= 0, got "
+                           f"{self.resolve_backoff!r}")
         if not (isinstance(self.tol, int | float) and math.isfinite(self.tol) and self.tol > 0):
             raise MpcError(f"mpc: tol must be > 0, got {self.tol!r}")
         if not (isinstance(self.cache_keep, int) and self.cache_keep >= 1):
@@ -309,7 +319,8 @@ class MpcStats:
     relaxed: list[float] = field(default_factory=list)
     # [s] times the RTI's QP failed with qrqp and OSQP solved it
     qp_retries: list[float] = field(default_factory=list)
-    # [s] times a converged Fatrop step failed and IPOPT solved it (resolve)
+    # [s] times IPOPT solved a converged step (resolve): after Fatrop failed on it, or alone
+    # while Fatrop backs off (resolve_backoff)
     resolved: list[float] = field(default_factory=list)
     # [s] times the solve from the cold guess found the plan of lower cost (cold_start)
     cold: list[float] = field(default_factory=list)
@@ -751,6 +762,8 @@ class ArmMpc:
         # the last step found no solution: its warm start is stale, and Fatrop was seen not to
         # return from such a one (the resolve's IPOPT alone solves the next step)
         self._stale = self._binding = False
+        self._skip = self._backoff = 0  # steps left for IPOPT alone; the current back-off
+        self._solved_by: str | None = None  # the kind of solve whose plan was applied
         # the wrapped solve of each warm-start shift (and whether the joint limits are left out)
         self._solves: dict[tuple[int, bool], ca.Function] = {}
         self._lam_g: ca.DM | None = None
@@ -768,6 +781,8 @@ class ArmMpc:
         """Forget the last plan and the applied torque (a new run)."""
         self._plan_z = self._plan_tau = self._lam_g = self._tau_last = None
         self._stale = self._binding = False
+        self._skip = self._backoff = 0  # steps left for IPOPT alone; the current back-off
+        self._solved_by: str | None = None  # the kind of solve whose plan was applied
         self.stats = MpcStats()
 
     # ------------------------------------------------------------------ parameters
@@ -1006,11 +1021,17 @@ class ArmMpc:
             kinds = qps
         else:
             kinds = ("nlp", "nlp-ipopt") if s.resolve and s.solver == "fatrop" else ("nlp",)
-            if kinds[1:] and self._stale:  # no solution at the last step: IPOPT alone
+            # no solution at the last step, or Fatrop backing off after a failure: IPOPT alone
+            if kinds[1:] and (self._stale or self._skip > 0):
                 kinds = kinds[1:]
+                self._skip = max(self._skip - 1, 0)
             if s.rescue:
                 kinds += qps
         ok, status, iters, stats, out = self._attempt(t, kinds, m, w, z0, lam)
+        if kinds[:2] == ("nlp", "nlp-ipopt"):  # Fatrop tried: back off after a failure
+            failed = self._solved_by != "nlp"
+            self._backoff = min(2 * self._backoff or 1, s.resolve_backoff) if failed else 0
+            self._skip = self._backoff
         if ok and s.mode == "converged" and s.cold_start == "binding" and \
                 (out[3][n + 1] > 0 or out[3][n + 2] > 0):
             # a bound binds: the solve from the cold guess too, the plan of lower cost kept
@@ -1072,6 +1093,7 @@ class ArmMpc:
                 first = (status, int(stats.get("iter_count", -1)))
             if ok:
                 out = (z, lam_g, plan, head)
+                self._solved_by = kind
                 if kind == "qp-relaxed":
                     self.stats.relaxed.append(t)
                 if kind == "qp-osqp" and kind != kinds[0]:
@@ -1081,6 +1103,7 @@ class ArmMpc:
                 if self.settings.mode == "converged" and kind.startswith("qp"):
                     self.stats.rescued.append(t)
                 return True, status, int(stats.get("iter_count", -1)), stats, out
+        self._solved_by = None
         return False, first[0], first[1], stats, (None, None, None, None)
 
     def _fallback(self, t: float, q_arm: NDArray, pose: NDArray, status: str,
