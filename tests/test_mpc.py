@@ -40,7 +40,9 @@ def _base(target: targets.Target, offset=(0.0, -0.6)) -> BaseTrajectory:
     (dict(integrator="euler"), "integrator"), (dict(base_prediction="shift"), "base_prediction"),
     (dict(codegen="yes"), "codegen"), (dict(max_iter=0), "max_iter"),
     (dict(base_pitch_hz=-2.0), "base_pitch_hz"), (dict(hessian="bfgs"), "hessian"),
-    (dict(mode="sqp"), "mode"), (dict(qp_solver="hpipm"), "qp_solver"),
+    (dict(mode="sqp"), "mode"), (dict(resolve_after=0), "resolve_after"),
+    (dict(resolve_backoff=-1), "resolve_backoff"),
+    (dict(cold_start="always"), "cold_start"), (dict(qp_solver="hpipm"), "qp_solver"),
     (dict(library="shared"), "library"), (dict(cache_keep=0), "cache_keep"),
     (dict(cache=""), "cache")])
 def test_bad_settings(kw, pattern):
@@ -140,18 +142,52 @@ def test_rti_tracks_within_10_percent_of_the_converged_mode(default_robot, qp_so
 
 def test_rti_on_limits_that_bind_tracks_as_the_converged_solve():
     """The heavy arm on a fast swing: the torque limits bind in most steps, and one QP per
-    step (qrqp, the default) tracks within 10 % of a solve to convergence (IPOPT: Fatrop
-    fails on this swing, the benchmark says how often). Near the shoulder's limit the QP
-    with the joint limits has no feasible point in some steps; they solve it without."""
+    step with qrqp tracks within 10 % of a solve to convergence (IPOPT). Near the shoulder's
+    limit the QP with the joint limits has no feasible point in some steps; they solve it
+    without."""
     robot = load_robot("quadrotor_2link_heavy")
     target, base = _swing(robot, 2.0)
     conv, cst, _ = _track(robot, target, base, replace(OFF, solver="ipopt"), 1.5)
-    rti, st, res = _track(robot, target, base, replace(OFF, mode="rti"), 1.5)
+    rti, st, res = _track(robot, target, base, replace(OFF, mode="rti", qp_solver="qrqp"), 1.5)
     assert 0 < len(st.relaxed) <= 6
     assert not cst.fallbacks and not st.fallbacks
     assert np.mean(np.array(st.active_torque) > 0) >= 0.3  # the limits bind
     assert np.mean(np.array(cst.active_torque) > 0) >= 0.3
     assert rti <= 1.1 * conv, (rti, conv)
+    assert np.all(np.abs(res.tau_arm) <= robot.arm_effort_limit + 1e-9)
+
+
+def test_rti_takes_osqp_where_the_joint_limit_binds():
+    """The nominal arm on the fast swing, which the shoulder cannot follow past its limit:
+    the RTI with qrqp throughout loses the QP (iteration limit, NaN) and falls back on many
+    steps; the automatic choice (the default) takes OSQP once the plan holds a bound, and
+    no step falls back."""
+    robot = load_robot("quadrotor_2link")
+    target, base = _swing(robot, 2.0)
+    conv, _, _ = _track(robot, target, base, OFF, 1.5)
+    qrqp, qst, _ = _track(robot, target, base, replace(OFF, mode="rti", qp_solver="qrqp"), 1.5)
+    auto, st, res = _track(robot, target, base, replace(OFF, mode="rti"), 1.5)
+    assert len(qst.fallbacks) >= 5 and not st.fallbacks
+    assert np.mean(np.array(st.active_joint) > 0) >= 0.3  # the joint limit binds
+    # measured: 0.130 m against the converged mode's 0.092 m and qrqp's 0.37 m
+    assert auto <= 1.5 * conv and auto <= 0.5 * qrqp, (auto, conv, qrqp)
+    assert np.all(np.abs(res.tau_arm) <= robot.arm_effort_limit + 1e-9)
+
+
+def test_converged_mode_solves_every_step_where_the_limits_bind():
+    """The heavy arm's fast swing: Fatrop fails on steps of it (without the resolve they fall
+    back to the last plan and the tracking is lost); the resolve's IPOPT solves those, so no
+    step falls back and the tracking is that of IPOPT on every step."""
+    robot = load_robot("quadrotor_2link_heavy")
+    target, base = _swing(robot, 2.0)
+    ipopt, _, _ = _track(robot, target, base, replace(OFF, solver="ipopt"), 1.5)
+    bare, bst, _ = _track(robot, target, base, replace(OFF, resolve=False), 1.5)
+    conv, st, res = _track(robot, target, base, OFF, 1.5)
+    assert bst.fallbacks and not bst.resolved  # Fatrop alone fails where the limits bind
+    assert st.resolved and not st.fallbacks
+    assert set(st.status) <= {"SOLVER_RET_SUCCESS (flag 0)", "Solve_Succeeded"}
+    assert np.mean(np.array(st.active_torque) > 0) >= 0.3  # the limits bind
+    assert conv <= 1.1 * ipopt < bare, (conv, ipopt, bare)
     assert np.all(np.abs(res.tau_arm) <= robot.arm_effort_limit + 1e-9)
 
 
