@@ -391,7 +391,7 @@ def cmd_train(args: argparse.Namespace) -> int:
 def cmd_train_dqn(args: argparse.Namespace) -> int:
     """``train --agent dqn``: Stable-Baselines3's DQN on the Gymnasium environment."""
     from uavarm.artifacts import check_output_dir, dumps, output_path
-    from uavarm.control.dqn import CKPT_FILE, DqnSettings, TrainingInterrupted, require_deep
+    from uavarm.control.dqn import CKPT_FILE, TrainingInterrupted, require_deep
 
     require_deep()  # before planning: one line with the install command
     tabular = [f for f in ("episodes", "learning_rate", "bins", "initial_q", "eval_every",
@@ -410,12 +410,7 @@ def cmd_train_dqn(args: argparse.Namespace) -> int:
     if (out / CKPT_FILE).exists() and not (args.resume or args.force):
         raise UavarmError(f"{out / CKPT_FILE}: a checkpoint exists; pass --resume to continue "
                           f"it or --force to start over")
-    kw = {}
-    if args.timesteps is not None:
-        kw["timesteps"] = args.timesteps
-    if args.discount is not None:
-        kw["gamma"] = args.discount
-    settings = DqnSettings(**kw)
+    settings = _dqn_settings(args)
     scenario, robot, target, base = _learning_inputs(args)
     seed = scenario.seed if args.seed is None else args.seed
     from uavarm.control.dqn import train_dqn
@@ -444,23 +439,30 @@ def cmd_train_dqn(args: argparse.Namespace) -> int:
     return 0
 
 
+def _dqn_settings(args: argparse.Namespace):
+    """The DQN's settings with --timesteps and --discount over the defaults."""
+    from uavarm.control.dqn import DqnSettings
+
+    kw = {}
+    if args.timesteps is not None:
+        kw["timesteps"] = args.timesteps
+    if args.discount is not None:
+        kw["gamma"] = args.discount
+    return DqnSettings(**kw)
+
+
 def _train_dqn_seeds(args: argparse.Namespace, named) -> int:
     """``train --agent dqn --seeds K``: one agent per seed, as a study."""
     import numpy as np
 
     from uavarm._io import write_text_atomic
     from uavarm.artifacts import dumps
-    from uavarm.control.dqn import DqnSeed, DqnSettings, dqn_seed_study
+    from uavarm.control.dqn import DqnSeed, dqn_seed_study
     from uavarm.studies import StudyIncomplete, check_backend, run_study
 
     check_backend(args.backend, args.address)
     out = Path(args.out) if args.out else Path("runs") / named.name / "dqn_seeds"
-    kw = {}
-    if args.timesteps is not None:
-        kw["timesteps"] = args.timesteps
-    if args.discount is not None:
-        kw["gamma"] = args.discount
-    settings = DqnSettings(**kw)
+    settings = _dqn_settings(args)
     scenario, _robot, _target, base = _learning_inputs(args)
     first = scenario.seed if args.seed is None else args.seed
     cells = [DqnSeed(scenario, base, settings, first + k) for k in range(args.seeds)]
