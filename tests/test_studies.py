@@ -182,8 +182,11 @@ def test_an_interrupted_sweep_resumes_to_the_table_of_an_uninterrupted_one(tmp_p
     out = tmp_path / "study"
     argv = [sys.executable, "-m", "uavarm.cli", "sweep", "--base", str(PLAN), *SWEEP_ARGS,
             "--workers", "2", "--json", "--out", str(out)]
+    # SIGINT as a terminal gives it, whatever this process inherited: a shell without job
+    # control starts background commands with SIGINT ignored, and a child inherits that
     child = subprocess.Popen(argv, cwd=tmp_path, stdout=subprocess.PIPE,
-                             stderr=subprocess.PIPE, text=True)
+                             stderr=subprocess.PIPE, text=True,
+                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         deadline = time.time() + 240
         while time.time() < deadline and child.poll() is None:
