@@ -148,12 +148,6 @@ class StudyResult:
         """Every cell finished."""
         return len(self.results) == self.total
 
-    def summary(self) -> dict[str, Any]:
-        return {"cells": self.total, "done": len(self.results), "resumed": self.resumed,
-                "failed": [{"key": f.key, "inputs": f.inputs, "error": f.error}
-                           for f in self.failures],
-                "backend": self.backend, "seconds": self.seconds}
-
 
 def _plain(value: Any) -> Any:
     """JSON-ready values: numpy scalars and arrays become Python ones, tuples lists."""
