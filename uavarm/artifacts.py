@@ -156,25 +156,27 @@ def staged_dir(out: str | os.PathLike[str], owns: tuple[str, ...] = ()) -> Itera
         raise
 
 
-def _plain(value: Any) -> Any:
-    """JSON-ready: numpy scalars and arrays to Python; inf and nan to null (JSON has no such
-    numbers; every key that may hold one says in its docs what null means there)."""
+def plain(value: Any, *, nonfinite_as_null: bool = True) -> Any:
+    """JSON-ready: numpy scalars and arrays to Python, tuples to lists; inf and nan to null
+    (JSON has no such numbers; every key that may hold one says in its docs what null means
+    there), or kept as they are with ``nonfinite_as_null=False`` (a study's cell files, which
+    Python reads back exactly)."""
     if isinstance(value, dict):
-        return {k: _plain(v) for k, v in value.items()}
+        return {k: plain(v, nonfinite_as_null=nonfinite_as_null) for k, v in value.items()}
     if isinstance(value, list | tuple):
-        return [_plain(v) for v in value]
+        return [plain(v, nonfinite_as_null=nonfinite_as_null) for v in value]
     if isinstance(value, np.ndarray):
-        return _plain(value.tolist())
+        return plain(value.tolist(), nonfinite_as_null=nonfinite_as_null)
     if isinstance(value, np.generic):
         value = value.item()
-    if isinstance(value, float) and not math.isfinite(value):
+    if nonfinite_as_null and isinstance(value, float) and not math.isfinite(value):
         return None
     return value
 
 
 def dumps(data: dict[str, Any]) -> str:
     """JSON text of ``data`` (numpy values converted; inf and nan as null)."""
-    return json.dumps(_plain(data), indent=2)
+    return json.dumps(plain(data), indent=2)
 
 
 def plan_figures(sp, planning_seconds: float) -> dict[str, Any]:

@@ -686,15 +686,18 @@ def _study_arguments(p: argparse.ArgumentParser, what: str) -> None:
                         "again")
 
 
-def _study_options(args: argparse.Namespace) -> dict[str, Any]:
-    """run_study's keyword arguments from a study verb's options, checked before any work."""
+def _study_options(args: argparse.Namespace, default_out: Path | None = None
+                   ) -> dict[str, Any]:
+    """run_study's keyword arguments from a study verb's options, checked before any work;
+    ``default_out``: the study's directory when --out is not given (None: no directory)."""
     from uavarm.studies import check_backend
 
-    if args.resume and not args.out:
+    out = Path(args.out) if args.out else default_out
+    if args.resume and out is None:
         raise UavarmError("--resume needs --out DIR, the study's directory")
     check_backend(args.backend, args.address)
     return {"backend": args.backend, "address": args.address, "resume": args.resume,
-            "out": Path(args.out) if args.out else None,
+            "out": out,
             "progress": sys.stderr.isatty() and not args.json and not args.quiet}
 
 
@@ -812,9 +815,7 @@ def _compare_family(args: argparse.Namespace) -> int:
     scenario = load_scenario(where if where is not None else args.scenario)
     if args.lock:
         scenario = replace(scenario, lock=tuple(sorted(dict(args.lock).items())))
-    study = _study_options(args)
-    if study["out"] is None:
-        study["out"] = Path("runs") / "family" / spec.name
+    study = _study_options(args, default_out=Path("runs") / "family" / spec.name)
     members = spec.members()
     agents = None if args.agent is None else str(Path(args.agent).resolve())
     cells = [CompareCell(scenario, m.name, scenario.seed + s, 1500 if args.quick else None,

@@ -37,9 +37,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from uavarm._io import atomic_open, unsafe_name, write_text_atomic
+from uavarm.artifacts import plain
 from uavarm.errors import UavarmError
 
 BACKENDS = ("local", "ray")
@@ -149,27 +148,15 @@ class StudyResult:
         return len(self.results) == self.total
 
 
-def _plain(value: Any) -> Any:
-    """JSON-ready values: numpy scalars and arrays become Python ones, tuples lists."""
-    if isinstance(value, Mapping):
-        return {str(k): _plain(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_plain(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return _plain(value.tolist())
-    if isinstance(value, np.generic):
-        return value.item()
-    return value
-
-
 def canonical(data: Any) -> str:
     """Compact JSON with sorted keys (what digests are taken of)."""
-    return json.dumps(_plain(data), sort_keys=True, separators=(",", ":"), default=str)
+    return json.dumps(plain(data, nonfinite_as_null=False), sort_keys=True,
+                      separators=(",", ":"), default=str)
 
 
 def to_json(data: Any) -> str:
     """The text of a cell file: exact floats (NaN and infinities kept, as Python reads them)."""
-    return json.dumps(_plain(data), indent=1, allow_nan=True)
+    return json.dumps(plain(data, nonfinite_as_null=False), indent=1, allow_nan=True)
 
 
 # ---------------------------------------------------------------- the work, in any process
@@ -259,11 +246,10 @@ class StudyDir:
         its result as read back from the JSON."""
         result, files = (out.result, out.files) if isinstance(out, CellOutput) else (out, {})
         for rel, data in files.items():
-            parts = Path(rel).parts
-            bad = next((unsafe_name(p) for p in parts if unsafe_name(p)), "") if parts else \
-                "is empty"
-            if bad or Path(rel).is_absolute():
-                raise StudyError(f"cell {cell.key}: output file {rel!r} {bad or 'is absolute'}")
+            parts = rel.split("/")  # relative, each component one safe name
+            bad = [why for why in map(unsafe_name, parts) if why]
+            if bad:
+                raise StudyError(f"cell {cell.key}: output file {rel!r}: a component {bad[0]}")
             path = self.root.joinpath(*parts)
             path.parent.mkdir(parents=True, exist_ok=True)
             with atomic_open(path, "wb") as fh:
