@@ -40,9 +40,11 @@ def _base(target: targets.Target, offset=(0.0, -0.6)) -> BaseTrajectory:
     (dict(integrator="euler"), "integrator"), (dict(base_prediction="shift"), "base_prediction"),
     (dict(codegen="yes"), "codegen"), (dict(max_iter=0), "max_iter"),
     (dict(base_pitch_hz=-2.0), "base_pitch_hz"), (dict(hessian="bfgs"), "hessian"),
-    (dict(mode="sqp"), "mode"), (dict(resolve_after=0), "resolve_after"),
+    (dict(mode="sqp"), "mode"), (dict(sqp_max_iter=0), "sqp_max_iter"),
+        (dict(solver="blocksqp"), "solver"),
+        (dict(hessian="exact"), "Gauss-Newton"), (dict(cold_start="binding"), "cold_start"), (dict(resolve_after=0), "resolve_after"),
     (dict(resolve_backoff=-1), "resolve_backoff"),
-    (dict(cold_start="always"), "cold_start"), (dict(qp_solver="hpipm"), "qp_solver"),
+    (dict(cold_start="always"), "cold_start"), (dict(qp_solver="daqp"), "qp_solver"),
     (dict(library="shared"), "library"), (dict(cache_keep=0), "cache_keep"),
     (dict(cache=""), "cache")])
 def test_bad_settings(kw, pattern):
@@ -174,20 +176,25 @@ def test_rti_takes_osqp_where_the_joint_limit_binds():
     assert np.all(np.abs(res.tau_arm) <= robot.arm_effort_limit + 1e-9)
 
 
-def test_converged_mode_solves_every_step_where_the_limits_bind():
-    """The heavy arm's fast swing: Fatrop fails on steps of it (without the resolve they fall
-    back to the last plan and the tracking is lost); the resolve's IPOPT solves those, so no
-    step falls back and the tracking is that of IPOPT on every step."""
+@pytest.mark.parametrize("solver", ["sqp", "fatrop"])
+def test_converged_mode_solves_every_step_where_the_limits_bind(solver):
+    """The heavy arm's fast swing: the first solver (the SQP, Fatrop) fails on steps of it
+    (Fatrop without the resolve falls back to the last plan and the tracking is lost); the
+    resolve's IPOPT solves those, so no step falls back and the tracking is that of IPOPT on
+    every step."""
     robot = load_robot("quadrotor_2link_heavy")
     target, base = _swing(robot, 2.0)
     ipopt, _, _ = _track(robot, target, base, replace(OFF, solver="ipopt"), 1.5)
-    bare, bst, _ = _track(robot, target, base, replace(OFF, resolve=False), 1.5)
-    conv, st, res = _track(robot, target, base, OFF, 1.5)
-    assert bst.fallbacks and not bst.resolved  # Fatrop alone fails where the limits bind
+    conv, st, res = _track(robot, target, base, replace(OFF, solver=solver), 1.5)
+    if solver == "fatrop":
+        bare, bst, _ = _track(robot, target, base, replace(OFF, solver=solver, resolve=False),
+                              1.5)
+        assert bst.fallbacks and not bst.resolved  # Fatrop alone fails where the limits bind
+        assert conv < bare, (conv, bare)
     assert st.resolved and not st.fallbacks
-    assert set(st.status) <= {"SOLVER_RET_SUCCESS (flag 0)", "Solve_Succeeded"}
+    assert set(st.status) <= {"SOLVER_RET_SUCCESS (flag 0)", "Solve_Succeeded", "converged"}
     assert np.mean(np.array(st.active_torque) > 0) >= 0.3  # the limits bind
-    assert conv <= 1.1 * ipopt < bare, (conv, ipopt, bare)
+    assert conv <= 1.1 * ipopt, (conv, ipopt)
     assert np.all(np.abs(res.tau_arm) <= robot.arm_effort_limit + 1e-9)
 
 
@@ -303,7 +310,8 @@ def test_a_solver_exception_applies_the_last_feasible_plan(default_robot):
     assert all("something broke" in e and "knot" in e for e in mpc.stats.events)
 
 
-@pytest.mark.parametrize("kw", [dict(), dict(formulation="inverse"), dict(solver="ipopt")])
+@pytest.mark.parametrize("kw", [dict(solver="fatrop"), dict(solver="fatrop", formulation="inverse"),
+                                dict(solver="ipopt")])
 def test_gauss_newton_hessian_reaches_the_exact_hessians_solution(default_robot, kw):
     """The Gauss-Newton Hessian changes the steps, not the optimum: the same torques (the solver
     stops at tol 1e-8) in at most one more iteration here (horizon 8; two more were seen at
@@ -321,6 +329,42 @@ def test_gauss_newton_hessian_reaches_the_exact_hessians_solution(default_robot,
     np.testing.assert_allclose(tau_gn, tau_ex, atol=1e-6)
     np.testing.assert_allclose(np.asarray(z_gn).ravel(), np.asarray(z_ex).ravel(), atol=1e-6)
     assert np.all(it_gn <= it_ex + 1)
+
+
+@pytest.mark.parametrize("formulation", ["forward", "inverse"])
+def test_sqp_stops_at_the_solution_ipopt_reaches(default_robot, formulation):
+    """The converged mode's SQP (the default solver) stops on its error estimate at tol 1e-8:
+    its solution is IPOPT's at tol 1e-12 (measured: 5e-10 N m at most on the benchmark's
+    default case, in two or three iterations from the shifted plan; here the state jumps
+    between steps and 3 to 7 were seen)."""
+    base = _base(TARGET)
+    b = base.at(0.0)
+    q0 = default_robot.ik(TARGET.p[0], base=(b.x, b.z, b.pitch), branch="positive")
+    plans, tau = {}, {}
+    for solver, tol in (("sqp", 1e-8), ("ipopt", 1e-12)):
+        mpc = ArmMpc(default_robot, TARGET, base,
+                     replace(OFF, horizon=8, solver=solver, tol=tol, formulation=formulation))
+        tau[solver] = [mpc.step(k * 0.05, q0 + (0.02 * k, -0.01 * k), (0.1, 0.2))
+                       for k in range(4)]
+        assert not mpc.stats.fallbacks and not mpc.stats.resolved
+        plans[solver] = np.asarray(mpc._plan_z).ravel()
+        if solver == "sqp":
+            assert set(mpc.stats.status) == {"converged"}
+            assert max(mpc.stats.iterations) <= 10, mpc.stats.iterations
+    np.testing.assert_allclose(tau["sqp"], tau["ipopt"], atol=1e-8)
+    np.testing.assert_allclose(plans["sqp"], plans["ipopt"], atol=1e-7)
+
+
+def test_sqp_that_does_not_converge_is_resolved_by_ipopt(default_robot):
+    """An SQP allowed one iteration cannot show convergence from the cold start: IPOPT takes
+    the step, which counts as resolved, and the next 1 step goes to IPOPT alone."""
+    base = _base(TARGET)
+    b = base.at(0.0)
+    q0 = default_robot.ik(TARGET.p[0], base=(b.x, b.z, b.pitch), branch="positive")
+    mpc = ArmMpc(default_robot, TARGET, base, replace(OFF, horizon=8, sqp_max_iter=1))
+    mpc.step(0.0, q0 + 0.05, np.zeros(2))
+    assert mpc.stats.resolved == [0.0] and not mpc.stats.fallbacks
+    assert mpc.stats.status == ["Solve_Succeeded"] and mpc._skip == 1
 
 
 @pytest.mark.skipif(c_compiler() is None, reason="no C compiler")

@@ -167,7 +167,7 @@ from uavarm.targets import Target
 log = logging.getLogger("uavarm.mpc")
 log.addHandler(logging.NullHandler())  # an application that configures logging sees the lines
 
-SOLVERS = ("fatrop", "ipopt")
+SOLVERS = ("sqp", "fatrop", "ipopt")
 FORMULATIONS = ("forward", "inverse")
 INTEGRATORS = ("rk4", "midpoint")
 BASE_PREDICTIONS = ("deviation", "plan")
@@ -176,7 +176,7 @@ HESSIANS = ("gauss-newton", "exact")
 MODES = ("converged", "rti")
 # the RTI's QP (CasADi conic plugins; Fatrop's conic refused our stage structure, CasADi
 # 3.8.2, and HPIPM needs it stated by hand)
-QP_SOLVERS = ("auto", "qrqp", "osqp")
+QP_SOLVERS = ("hpipm", "auto", "qrqp", "osqp")
 LIBRARIES = ("per-arm-size", "per-variant")
 COLD_STARTS = ("binding", "never")
 ACTIVE_TORQUE = 1e-3  # [N m] a torque this close to its limit counts as an active bound
@@ -213,10 +213,15 @@ class MpcSettings:
     # arm is redundant for the planar EE target, and this weight damps the self-motion the EE
     # cost leaves free (module docstring)
     w_v_redundant: float = 0.1
-    solver: str = "fatrop"  # fatrop | ipopt
+    # sqp: Gauss-Newton SQP, full steps, each step's QP solved by qp_solver, to tol on the
+    # step | fatrop | ipopt (module docstring)
+    solver: str = "sqp"
     formulation: str = "forward"  # forward: torques in | inverse: accelerations in (RNEA)
     integrator: str = "rk4"  # rk4 | midpoint (forward formulation)
     max_iter: int = 100
+    # SQP iterations of a converged step before the resolve takes it over (on the heavy arm's
+    # swing, 3 of 56 SQP steps did not converge in 30, 6 of 36 in 20 or in 10)
+    sqp_max_iter: int = 30
     tol: float = 1e-8
     base_prediction: str = "deviation"  # deviation: plan + told deviation, decaying | plan
     # [Hz] the base controller's position and attitude loops (x, z and pitch deviation decay)
@@ -232,9 +237,10 @@ class MpcSettings:
     # SQP step per control step (a QP of the problem linearised at the shifted last plan,
     # solved by qp_solver), from the plan the last step left
     mode: str = "converged"
-    # the RTI's QP solver: auto (qrqp while the last plan holds no bound active, else osqp) |
-    # qrqp (CasADi's active-set QP on sparse QR) | osqp (ADMM)
-    qp_solver: str = "auto"
+    # the QP solver of the RTI and of the SQP: hpipm (interior point on the stage structure,
+    # the Riccati recursion) | auto (qrqp while the last plan holds no bound active, else
+    # osqp) | qrqp (CasADi's active-set QP on sparse QR) | osqp (ADMM)
+    qp_solver: str = "hpipm"
     # per-arm-size: the arm's numbers (masses, inertias, offsets, gravity) are parameters of
     # the NLP, so one compiled library serves every robot with that many joints |
     # per-variant: they are constants of the NLP, one library per robot
@@ -274,7 +280,7 @@ class MpcSettings:
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0.0):
                 raise MpcError(f"mpc: {name} must be >= 0, got {v!r}")
-        for name in ("max_iter", "resolve_after"):
+        for name in ("max_iter", "resolve_after", "sqp_max_iter"):
             v = getattr(self, name)
             if not (isinstance(v, int) and v >= 1):
                 raise MpcError(f"mpc: {name} must be an integer >= 1, got {v!r}")
@@ -295,6 +301,14 @@ class MpcSettings:
             if getattr(self, name) not in choices:
                 raise MpcError(f"mpc: {name} must be one of {', '.join(choices)}, "
                                f"got {getattr(self, name)!r}")
+        if self.solver == "sqp" and self.mode == "converged":
+            # the SQP's QP is the Gauss-Newton one, and it knows no cost of its own plan
+            if self.hessian != "gauss-newton":
+                raise MpcError(f"mpc: solver sqp takes the Gauss-Newton Hessian only, got "
+                               f"hessian {self.hessian!r} (use solver fatrop or ipopt)")
+            if self.cold_start != "never":
+                raise MpcError(f"mpc: cold_start {self.cold_start!r} needs solver fatrop or "
+                               f"ipopt, got solver sqp")
 
 
 @dataclass
@@ -445,7 +459,10 @@ def _rti_qp_data(x: ca.MX, p: ca.MX, g: ca.MX, terms: list) -> ca.Function:
 def _rti_qp_solver(plugin: str, rti: ca.Function) -> ca.Function:
     """The conic (QP) solver of the RTI step, on the sparsity of ``rti``'s H and A."""
     structure = {"h": rti.sparsity_out(0), "a": rti.sparsity_out(3)}
-    if plugin == "osqp":
+    if plugin == "hpipm":
+        opts = {"print_time": False, "error_on_fail": False,
+                "hpipm": {"mode": "speed_abs"}}
+    elif plugin == "osqp":
         opts = {"print_time": False, "error_on_fail": False,
                 "osqp": {"verbose": False, "eps_abs": 1e-9, "eps_rel": 1e-9,
                          "max_iter": 20000, "polish": True}}
@@ -711,10 +728,12 @@ class ArmMpc:
             opts = {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes",
                     "ipopt.max_iter": s.max_iter, "ipopt.tol": s.tol,
                     "ipopt.warm_start_init_point": "yes"}
+        # the QP data, of the RTI and of the SQP (which needs no nlpsol of its own)
+        qp_only = s.mode == "rti" or s.solver == "sqp"
         own: tuple[ca.Function, ...] = ()  # functions of ours in place of nlpsol's
-        if s.hessian == "gauss-newton":
+        if s.hessian == "gauss-newton" and not qp_only:
             own = (_gauss_newton_hessian(opti.x, opti.p, opti.f, opti.g, terms, s.solver),)
-        rti = _rti_qp_data(opti.x, opti.p, opti.g, terms) if s.mode == "rti" else None
+        rti = _rti_qp_data(opti.x, opti.p, opti.g, terms) if qp_only else None
         # what the converged mode's rescue builds the QP from, when it is first needed
         self._qp_parts = (opti.x, opti.p, opti.g, terms)
         self._nlp = nlp  # what the resolve builds IPOPT on, at the first Fatrop failure
@@ -774,7 +793,7 @@ class ArmMpc:
         self._plan_t0 = 0.0
         self.stats = MpcStats()
         for m in (0, 1):  # the shifts of a first and a regular step, built with the set-up
-            self._solve(m, "qp" if s.mode == "rti" else "nlp")
+            self._solve(m, "qp" if qp_only else "nlp")
         self.setup_s = time.perf_counter() - began
 
     def reset(self) -> None:
@@ -949,6 +968,10 @@ class ArmMpc:
             plugin = "osqp" if kind == "qp-osqp" else self.settings.qp_solver
             if plugin == "auto":  # qrqp; OSQP is the kind qp-osqp
                 plugin = "qrqp"
+            if plugin == "hpipm" and relaxed:
+                # HPIPM bounds the rows left free by a finite number (CasADi's "inf", 1e8);
+                # its interior point, and OSQP, failed on a QP that qrqp solved
+                plugin = "qrqp"
             sol = self._qp(plugin)(h=H, g=grad, a=A, lba=lbg - g, uba=ubg - g)
             zs, lam_out = z0 + sol["x"], sol["lam_a"]
         elif kind == "nlp-ipopt":  # the resolve of a failed Fatrop step
@@ -969,7 +992,8 @@ class ArmMpc:
         active_q = ca.sum1(ca.sum2((q <= ca.repmat(lo, 1, N) + ACTIVE_JOINT)
                                    + (q >= ca.repmat(hi, 1, N) - ACTIVE_JOINT)))
         head = ca.vertcat(plan[:, 0], ca.sum1(ca.sum2(plan)), active_tau, active_q,
-                          sol["f"] if kind.startswith("nlp") else 0)
+                          sol["f"] if kind.startswith("nlp") else 0,
+                          ca.norm_inf(sol["x"]) if kind.startswith("qp") else 0)
         fn = ca.Function(f"arm_mpc_step_{m}", [w, z, lam], [zs, lam_out, plan, head],
                          ["w", "z", "lam_g0"], ["x", "lam_g", "plan", "head"])
         self._solves[(m, kind)] = fn
@@ -1017,25 +1041,27 @@ class ArmMpc:
         # auto: OSQP where the last plan held a bound active (qrqp was not stable there)
         osqp = s.qp_solver == "osqp" or (s.qp_solver == "auto" and self._binding)
         qps = ("qp-osqp", "qp-relaxed") if osqp else ("qp", "qp-osqp", "qp-relaxed")
+        first = "sqp" if s.solver == "sqp" else "nlp"
         if s.mode == "rti":
             kinds = qps
         else:
-            kinds = ("nlp", "nlp-ipopt") if s.resolve and s.solver == "fatrop" else ("nlp",)
-            # no solution at the last step, or Fatrop backing off after a failure: IPOPT alone
+            kinds = (first, "nlp-ipopt") if s.resolve and s.solver != "ipopt" else (first,)
+            # no solution at the last step, or the first solver (SQP, Fatrop) backing off
+            # after a failure: IPOPT alone
             if kinds[1:] and (self._stale or self._skip > 0):
                 kinds = kinds[1:]
                 self._skip = max(self._skip - 1, 0)
             if s.rescue:
                 kinds += qps
-        ok, status, iters, stats, out = self._attempt(t, kinds, m, w, z0, lam)
-        if kinds[:2] == ("nlp", "nlp-ipopt"):  # Fatrop tried: back off after a failure
-            failed = self._solved_by != "nlp"
+        ok, status, iters, stats, out = self._attempt(t, kinds, m, w, z0, lam, qps)
+        if kinds[:2] == (first, "nlp-ipopt"):  # the first solver tried: back off on failure
+            failed = self._solved_by != first
             self._backoff = min(2 * self._backoff or 1, s.resolve_backoff) if failed else 0
             self._skip = self._backoff
         if ok and s.mode == "converged" and s.cold_start == "binding" and \
                 (out[3][n + 1] > 0 or out[3][n + 2] > 0):
             # a bound binds: the solve from the cold guess too, the plan of lower cost kept
-            cold = self._attempt(t, kinds, 0, w, self._cold, self._no_lam)
+            cold = self._attempt(t, kinds, 0, w, self._cold, self._no_lam, qps)
             if cold[0] and cold[4][3][n + 3] < out[3][n + 3]:
                 ok, status, iters, stats, out = cold
                 self.stats.cold.append(t)
@@ -1067,17 +1093,21 @@ class ArmMpc:
         return tau.copy()
 
     def _attempt(self, t: float, kinds: tuple[str, ...], m: int, w: NDArray, z0: ca.DM,
-                 lam: ca.DM) -> tuple[bool, str, int, dict, tuple]:
+                 lam: ca.DM, qps: tuple[str, ...]) -> tuple[bool, str, int, dict, tuple]:
         """The solves of ``kinds`` in turn from the guess ``z0`` (shifted by m), up to the
         first that succeeds: (success, status, iterations, the solver's stats, (z, lam_g,
-        plan, head as a list)); on failure the first solver's status and iterations."""
+        plan, head as a list)); on failure the first solver's status and iterations. ``qps``:
+        the QP solves an SQP iteration tries in turn."""
         n, first, out = self.n, None, None
         for kind in kinds:
             try:
-                solve = self._solve(m, kind)
-                z, lam_g, plan, head = solve.call([w, z0, lam])
-                head = head.nonzeros()
-                stats = solve.stats()
+                if kind == "sqp":
+                    z, lam_g, plan, head, stats = self._sqp(m, w, z0, lam, qps)
+                else:
+                    solve = self._solve(m, kind)
+                    z, lam_g, plan, head = solve.call([w, z0, lam])
+                    head = head.nonzeros()
+                    stats = solve.stats()
                 if kind.startswith("qp"):  # one SQP iteration: the QP's own success
                     stats = dict(stats, iter_count=1)
                 ok = bool(stats.get("success", False))
@@ -1105,6 +1135,46 @@ class ArmMpc:
                 return True, status, int(stats.get("iter_count", -1)), stats, out
         self._solved_by = None
         return False, first[0], first[1], stats, (None, None, None, None)
+
+    def _sqp(self, m: int, w: NDArray, z0: ca.DM, lam: ca.DM, qps: tuple[str, ...]
+             ) -> tuple[ca.DM, ca.DM, ca.DM, list[float], dict]:
+        """The converged step of ``solver="sqp"``: Gauss-Newton SQP iterations with full steps
+        (the RTI's QP, from the guess ``z0`` shifted by m, then from each iterate), until the
+        iterate's error estimate is below ``tol``: the last step's largest entry ``d_k`` when
+        it is below ``tol`` itself, else ``r / (1 - r) d_k`` with ``r = d_k / d_(k-1)`` the
+        observed contraction (the a-posteriori bound of a linearly converging iteration; the
+        Gauss-Newton SQP converges linearly). Each iteration tries the QP solves of
+        ``qps`` in turn, but never the relaxed one (a step without the joint limits is no SQP
+        step). Returns the last iterate's (z, lam_g, plan, head, stats), the stats saying
+        whether it converged (``success``) and in how many iterations."""
+        s, n = self.settings, self.n
+        z, lam_g, plan, head = z0, lam, None, None
+        status, solved, last = "", False, 0.0
+        kinds = [k for k in qps if k != "qp-relaxed"]
+        for it in range(1, s.sqp_max_iter + 1):
+            for kind in kinds:
+                solve = self._solve(m if it == 1 else 0, kind)
+                out = solve.call([w, z, lam_g])
+                st = solve.stats()
+                solved = bool(st.get("success", False)) and \
+                    math.isfinite(out[3].nonzeros()[n])
+                if solved:
+                    break
+                status = f"the QP of iteration {it} failed ({st.get('return_status', '')})"
+            if not solved:
+                return out[0], out[1], out[2], out[3].nonzeros(), \
+                    {"success": False, "return_status": status, "iter_count": it}
+            z, lam_g, plan, head = out[0], out[1], out[2], out[3].nonzeros()
+            step = head[n + 4]
+            r = step / last if last > 0.0 else 1.0  # no contraction seen at the first step
+            if step <= s.tol or (r < 1.0 and r / (1.0 - r) * step <= s.tol):
+                return z, lam_g, plan, head, {"success": True, "iter_count": it,
+                                              "return_status": "converged"}
+            last = step
+        return z, lam_g, plan, head, {
+            "success": False, "iter_count": s.sqp_max_iter,
+            "return_status": f"not converged after {s.sqp_max_iter} iterations "
+                             f"(last step {head[n + 4]:.2g})"}
 
     def _fallback(self, t: float, q_arm: NDArray, pose: NDArray, status: str,
                   iters: int) -> NDArray[np.float64]:
