@@ -6,12 +6,13 @@ All run the same closed loop, simulated on the full Pinocchio model at 1 kHz (``
 for ``--seconds``. The reference solves the same problem (same settings, same robot) from a
 cold start with IPOPT on MX, in the same run.
 
-``cases``: each case runs the converged mode with a per-variant library, the converged mode with
-one library per arm size (the default), the converged mode with Fatrop alone (``resolve=False``:
-no IPOPT resolve of a failed Fatrop step, as before the resolve), the real-time iteration
-(``mode="rti"``: with the QP solver chosen per step, the default; with qrqp throughout; with OSQP
-throughout) and the reference; ``rti_goal`` says per case whether each RTI run's RMSE is within
-10 % of the converged mode's:
+``cases``: each case runs the converged mode as the issue measured it (Fatrop alone, one
+library per robot: "today"), the converged mode (the default: the Gauss-Newton SQP on HPIPM,
+IPOPT resolving the steps where it does not converge), the SQP alone (``resolve=False``: the
+local solution its own iterations reach), Fatrop with the resolve, the real-time iteration
+(``mode="rti"``: HPIPM, the default; ``auto``: qrqp, OSQP where a bound binds) and the
+reference; ``rti_goal`` says per case whether each RTI run's RMSE is within 10 % of the
+converged mode's, and gives its ratio to the SQP alone's:
 
 * ``default``: the default variant under the default scenario's ridge, on a prescribed base;
 * ``heavy arm x2``: the arm's masses and inertias doubled, on a fast swing of the target from
@@ -25,17 +26,17 @@ throughout) and the reference; ``rti_goal`` says per case whether each RTI run's
 
 Per run: the share of steps whose plan holds a bound active (any, torque, joint: a torque within
 1e-3 N m of its limit, a joint within 1 mrad of its limit, anywhere in the plan), per-step wall
-time (median, p95; Python included), the process's CPU time per step, iterations, fallbacks,
-resolves (Fatrop steps IPOPT solved), the tracking RMSE, the RMSE of the EE path against the
-reference's EE path, and the ratios of the median step to the reference's and to the
-per-variant converged step, both measured in this run. Each run is a child process whose
+time (median, p95; Python included), the process's CPU time per step, iterations (the SQP's and
+the RTI's: one QP each), fallbacks, resolves (SQP or Fatrop steps IPOPT solved), the tracking
+RMSE, the RMSE of the EE path against the reference's EE path, and the ratios of the median step
+to the reference's and to today's converged step, both measured in this run. Each run is a child process whose
 standard output goes to standard error, so the script's standard output is its JSON alone.
 
 ``interleaved``: the step-time ratios of the variants that differ only in speed, measured on
-the same inputs one step after the other (each variant keeps its own warm start), so that a
-change of the machine's load touches them alike: the per-arm-size library against today's
-per-variant one (the cost of one compiled solver for every variant) and the RTI against
-today's converged step.
+the same inputs of the default case one step after the other (each variant keeps its own warm
+start), so that a change of the machine's load touches them alike: each against today's
+converged step, and the per-arm-size libraries against the per-variant ones (the cost of one
+compiled solver for every variant).
 
 ``robots``: the earlier runs (forward and inverse formulation, compiled and on the SX virtual
 machine, free base) on the 2- and the 3-joint variant, and the ratios of their figures.
@@ -100,26 +101,37 @@ class _Recorder:
 
 
 RUNS = (  # name, settings, base mode
-    ("ours forward (fatrop, compiled)", MpcSettings(), "prescribed"),
-    ("ours forward (fatrop, SX VM)", MpcSettings(codegen="off"), "prescribed"),
-    ("ours inverse (fatrop, compiled)", MpcSettings(formulation="inverse"), "prescribed"),
-    ("ours inverse (fatrop, SX VM)", MpcSettings(codegen="off", formulation="inverse"),
+    ("ours forward (sqp, compiled)", MpcSettings(), "prescribed"),
+    ("ours forward (sqp, SX VM)", MpcSettings(codegen="off"), "prescribed"),
+    ("ours inverse (sqp, compiled)", MpcSettings(formulation="inverse"), "prescribed"),
+    ("ours inverse (sqp, SX VM)", MpcSettings(codegen="off", formulation="inverse"),
      "prescribed"),
-    ("ours forward (fatrop, compiled), free base", MpcSettings(), "free"),
+    ("ours forward (sqp, compiled), free base", MpcSettings(), "free"),
     ("reference Opti+IPOPT forward", MpcSettings(), "prescribed"),
 )
 REFERENCE = RUNS[-1][0]
 
-TODAY = "converged, per-variant library"
+# the converged mode as the issue measured it: Fatrop, one library per robot
+TODAY = "converged, Fatrop, per-variant library"
 MODES = (  # name, settings (None: the reference)
-    (TODAY, MpcSettings(library="per-variant")),
-    ("converged", MpcSettings()),
-    # Fatrop without the resolve: the converged mode as it was before it
-    ("converged, Fatrop alone", MpcSettings(resolve=False)),
-    ("rti", MpcSettings(mode="rti")),  # the QP solver chosen per step (auto)
-    ("rti, qrqp", MpcSettings(mode="rti", qp_solver="qrqp")),
-    ("rti, osqp", MpcSettings(mode="rti", qp_solver="osqp")),
+    (TODAY, MpcSettings(solver="fatrop", library="per-variant", resolve=False)),
+    ("converged", MpcSettings()),  # the Gauss-Newton SQP on HPIPM, IPOPT's resolve
+    # the SQP without the resolve: the local solution its own iterations reach
+    ("converged, SQP alone", MpcSettings(resolve=False)),
+    ("converged, Fatrop", MpcSettings(solver="fatrop")),  # with IPOPT's resolve
+    ("rti", MpcSettings(mode="rti")),  # HPIPM
+    ("rti, auto", MpcSettings(mode="rti", qp_solver="auto")),  # qrqp, OSQP where bounds bind
     ("reference Opti+IPOPT", None),
+)
+INTERLEAVED = (  # the variants of the interleaved step times (the first: the denominator)
+    (TODAY, MpcSettings(solver="fatrop", library="per-variant", resolve=False)),
+    ("converged", MpcSettings()),
+    ("converged, per-variant library", MpcSettings(library="per-variant")),
+    ("converged, Fatrop", MpcSettings(solver="fatrop")),
+    ("rti", MpcSettings(mode="rti")),
+    ("rti, per-variant library", MpcSettings(mode="rti", library="per-variant")),
+    ("rti, auto", MpcSettings(mode="rti", qp_solver="auto")),
+    ("rti, qrqp", MpcSettings(mode="rti", qp_solver="qrqp")),
 )
 RTI_GOAL = 1.1  # the RTI's RMSE within 10 % of the converged mode's
 CASES = (  # name, arm mass factor, target (ridge | swing: (deg, s)), base mode, pose filter
@@ -267,21 +279,28 @@ def run_cases(seconds: float) -> dict:
             runs[name], paths[name] = got
         ref_name = MODES[-1][0]
         for name, row in runs.items():
-            if name not in paths or ref_name not in paths or TODAY not in paths:
+            if name not in paths:
                 continue
-            m = min(len(paths[name]), len(paths[ref_name]))
-            a, b = paths[name][:m], paths[ref_name][:m]
-            ok = np.isfinite(a[:, 0]) & np.isfinite(b[:, 0])
-            row["rmse_vs_reference_m"] = rmse(a[ok], b[ok])
-            row["step_vs_reference"] = row["step_median_ms"] / runs[ref_name]["step_median_ms"]
-            row["step_vs_today_converged"] = row["step_median_ms"] / runs[TODAY]["step_median_ms"]
+            if ref_name in paths:
+                m = min(len(paths[name]), len(paths[ref_name]))
+                a, b = paths[name][:m], paths[ref_name][:m]
+                ok = np.isfinite(a[:, 0]) & np.isfinite(b[:, 0])
+                row["rmse_vs_reference_m"] = rmse(a[ok], b[ok])
+                row["step_vs_reference"] = (row["step_median_ms"]
+                                            / runs[ref_name]["step_median_ms"])
+            if TODAY in paths:
+                row["step_vs_today_converged"] = (row["step_median_ms"]
+                                                  / runs[TODAY]["step_median_ms"])
             if "rmse_m" in runs["converged"]:
                 row["rmse_vs_converged"] = row["rmse_m"] / runs["converged"]["rmse_m"]
         conv = runs["converged"].get("rmse_m")
+        alone = runs["converged, SQP alone"].get("rmse_m")
         goal = {name: (f"within {RTI_GOAL - 1:.0%} of the converged mode's RMSE"
                        if runs[name]["rmse_m"] <= RTI_GOAL * conv else
                        f"NOT within {RTI_GOAL - 1:.0%}: {runs[name]['rmse_m'] / conv:.2f}x "
                        f"the converged mode's RMSE")
+                + (f"; {runs[name]['rmse_m'] / alone:.2f}x the SQP alone's"
+                   if alone else "")
                 for name in runs if name.startswith("rti") and "rmse_m" in runs[name]
                 and conv is not None}
         out[case] = {"arm_mass_factor": factor, "rti_goal": goal,
@@ -296,7 +315,7 @@ def interleaved(seconds: float) -> dict:
     inputs (those of today's closed loop on the default case), one step after the other."""
     robot = load_robot("quadrotor_2link")
     target, base = ridge_task()
-    variants = {name: s for name, s in MODES if s is not None}
+    variants = dict(INTERLEAVED)
     rec = _Recorder(MpcArm(robot, target, base, variants[TODAY]))
     simulate(robot, base, target, rec, SimSettings(base_mode="prescribed"), duration=seconds)
     arms = {name: MpcArm(robot, target, base, s) for name, s in variants.items()}
@@ -308,11 +327,17 @@ def interleaved(seconds: float) -> dict:
     cpu = {name: np.array(a.mpc.stats.cpu_s[1:]) for name, a in arms.items()}
     out = {"steps": len(rec.inputs), "medians_ms": {n: float(np.median(w) * 1e3)
                                                      for n, w in wall.items()}}
+
+    def ratio(a, b):
+        return {"median_of_step_ratios_wall": float(np.median(wall[a] / wall[b])),
+                "ratio_of_medians_wall": float(np.median(wall[a]) / np.median(wall[b])),
+                "ratio_of_medians_cpu": float(np.median(cpu[a]) / np.median(cpu[b]))}
+
     for name in names[1:]:
-        out[f"{name} / today's converged"] = {
-            "median_of_step_ratios_wall": float(np.median(wall[name] / wall[TODAY])),
-            "ratio_of_medians_wall": float(np.median(wall[name]) / np.median(wall[TODAY])),
-            "ratio_of_medians_cpu": float(np.median(cpu[name]) / np.median(cpu[TODAY]))}
+        out[f"{name} / today's converged"] = ratio(name, TODAY)
+    for mode in ("converged", "rti"):  # the cost of one compiled solver per arm size
+        out[f"{mode}: per-arm-size / per-variant library"] = ratio(
+            mode, f"{mode}, per-variant library")
     return out
 
 
