@@ -29,8 +29,9 @@ Per run: the share of steps whose plan holds a bound active (any, torque, joint:
 time (median, p95; Python included), the process's CPU time per step, iterations (the SQP's and
 the RTI's: one QP each), fallbacks, resolves (SQP or Fatrop steps IPOPT solved), the tracking
 RMSE, the RMSE of the EE path against the reference's EE path, and the ratios of the median step
-to the reference's and to today's converged step, both measured in this run. Each run is a child process whose
-standard output goes to standard error, so the script's standard output is its JSON alone.
+to the reference's and to today's converged step, both measured in this run. Each run is a
+child process whose standard output goes to standard error, so the script's standard output is
+its JSON alone.
 
 ``interleaved``: the step-time ratios of the variants that differ only in speed, measured on
 the same inputs of the default case one step after the other (each variant keeps its own warm
