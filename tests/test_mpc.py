@@ -266,12 +266,12 @@ def test_the_scenarios_mpc_mode_and_library_reach_the_controller(default_robot):
     from uavarm.experiments import build_arm_controller
     from uavarm.scenario import parse_scenario
 
-    sc = parse_scenario(SHORT + '[mpc]\nhorizon = 4\nmode = "rti"\nlibrary = "per-variant"\n',
-                        "s.toml")
+    sc = parse_scenario(SHORT + '[mpc]\nhorizon = 4\nmode = "rti"\nlibrary = "per-variant"\n'
+                        'solver = "fatrop"\n', "s.toml")
     base = _base(sc.build_target())
     arm, _ = build_arm_controller("mpc", default_robot, sc.build_target(), base, sc, 0)
     s = arm.mpc.settings
-    assert (s.mode, s.library, s.horizon) == ("rti", "per-variant", 4)
+    assert (s.mode, s.library, s.horizon, s.solver) == ("rti", "per-variant", 4, "fatrop")
     arm.mpc.step(0.0, arm.initial_arm, np.zeros(2))
     assert arm.mpc.stats.iterations == [1] and arm.mpc._theta.size == 0
 

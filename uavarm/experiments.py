@@ -111,7 +111,8 @@ def build_arm_controller(name: str, robot: AerialManipulator, target: Target,
         sim = scenario.simulation
         settings = MpcSettings(horizon=scenario.mpc.horizon, dt=float(target.dt),
                                base_position_hz=sim.position_hz, base_pitch_hz=sim.attitude_hz,
-                               mode=scenario.mpc.mode, library=scenario.mpc.library)
+                               mode=scenario.mpc.mode, solver=scenario.mpc.solver,
+                               library=scenario.mpc.library)
         return MpcArm(robot, target, base, settings, branch=scenario.region.elbow), None
     if name == "rl":
         learning, note = scenario.learning, None
@@ -172,7 +173,7 @@ class TrackResult:
 def mpc_figures(arm) -> dict[str, Any] | None:
     """Solver figures of an :class:`~uavarm.control.mpc.MpcArm` after a run (None for another
     controller): step and solver time per step [ms], iterations, fallbacks and their lines,
-    the steps IPOPT resolved after Fatrop failed, and how the solver was built."""
+    the steps IPOPT resolved after the SQP (or Fatrop) failed, and how the solver was built."""
     mpc = getattr(arm, "mpc", None)
     if mpc is None or not mpc.stats.wall_s:
         return None

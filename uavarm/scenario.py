@@ -179,6 +179,10 @@ SCHEMA: dict[str, dict[str, Key]] = {
                     "tolerance | rti: the real-time iteration, one Gauss-Newton SQP step "
                     "(one QP) per control step from the plan the last step left",
                     choices=("converged", "rti")),
+        "solver": Key("str", "sqp", "the converged mode's solver: sqp, a Gauss-Newton SQP "
+                      "whose QPs HPIPM solves on the stage structure, IPOPT taking the steps "
+                      "where it does not converge | fatrop, the same with Fatrop first | "
+                      "ipopt alone", choices=("sqp", "fatrop", "ipopt")),
         "library": Key("str", "per-arm-size", "compiled solver: per-arm-size, one library "
                        "for every robot with that many arm joints (the arm's numbers are "
                        "parameters of the problem) | per-variant, one per robot (its numbers "
@@ -327,6 +331,7 @@ class MpcSpec:
 
     horizon: int
     mode: str = "converged"
+    solver: str = "sqp"
     library: str = "per-arm-size"
 
 
