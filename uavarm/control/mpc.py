@@ -51,9 +51,27 @@ arm's reaction (each torque step then showed up as a pitch-rate error in the est
 an MPC free to jump its torque answered with a larger opposite step). With the full-body
 process model of :mod:`uavarm.estimation` a weight of 1 is enough.
 
-**Solving.** The problem is declared stage by stage (x0, u0, x1, u1, ...) and solved by Fatrop
-(a structure-exploiting interior point method for optimal control); ``solver="ipopt"`` gives
-IPOPT on the same problem. The cost is a sum of weighted squares, so by default
+**The SQP (the default solver).** The problem is declared stage by stage (x0, u0, x1, u1, ...),
+so its linearisation is a QP with the stage structure of optimal control, which HPIPM (CasADi's
+``hpipm`` conic, an interior point method on the Riccati recursion) solves. With
+``solver="sqp"`` a converged step is a Gauss-Newton SQP with full steps: it linearises the
+constraints and the cost's residuals at the shifted last plan (the QP's Hessian is
+``2 J^T W J``), solves that QP, and repeats from the new point. It stops when its iterate's
+error estimate is below ``tol``: the last step's largest entry ``d_k`` (rad, rad/s, N m) when it
+is below ``tol`` itself, else ``r / (1 - r) d_k`` with ``r = d_k / d_(k-1)``, the bound on the
+distance to the limit of a linearly converging iteration (the Gauss-Newton SQP converges
+linearly, at about ``r = 1e-4`` here). On the benchmark's default case it stops after 2 QPs
+(sometimes 3), and its plans are IPOPT's at tol 1e-12 to 5e-10 N m (Fatrop's at tol 1e-8:
+2e-11 N m). CasADi's own ``sqpmethod`` was tried in its place: with qrqp it took 6 ms a step
+(2 iterations) where Fatrop took 1.4 ms, and with HPIPM it stopped on every step with
+``Search_Direction_Becomes_Too_Small``. Where it does not converge within ``sqp_max_iter``
+iterations (where the limits bind, the full steps can cycle between active sets) or a QP fails,
+IPOPT takes the step (the resolve below). CasADi's HPIPM interface returns no multipliers of the
+dynamics, so the SQP's convergence test is on the step, not on the KKT residual.
+
+**Fatrop and IPOPT.** ``solver="fatrop"`` solves the same problem with Fatrop (a
+structure-exploiting interior point method for optimal control); ``solver="ipopt"`` gives
+IPOPT on it. The cost is a sum of weighted squares, so by default
 (``hessian="gauss-newton"``) the solver is given the Gauss-Newton Hessian ``2 J^T W J`` of the
 cost's residuals in place of the Hessian of the Lagrangian: it leaves out the second
 derivatives of the EE residuals and of the RK4 dynamics, which made up more than half of
@@ -73,11 +91,13 @@ shift), so the arrays cross between Python and CasADi once per step (a crossing 
 in its restoration phase), where IPOPT on the same problem converges on every step; and from a
 warm start that is far from feasible (the plan of a step that failed, shifted) it was seen not
 to return at all. Neither its barrier start (``mu_init``), its bound push, scaling the cost,
-the exact Hessian, nor a dynamically feasible warm start changed the count. So with
-``resolve`` (the default) a Fatrop step that fails is solved again by IPOPT with the exact
-Hessian, on the same problem and from the same warm start (compiled and cached beside
-Fatrop's library at the first failure; ``stats.resolved``), and its plan warm-starts the next
-Fatrop step; after a step that found no solution at all, the
+the exact Hessian, nor a dynamically feasible warm start changed the count. The SQP does not
+converge on some of those steps either (the heavy arm's swing: 3 of 56 within 30 iterations).
+So with ``resolve`` (the default) a step where the first solver (the SQP, Fatrop) fails is
+solved again by IPOPT with the exact Hessian, on the same problem and from the same warm start
+(compiled and cached beside the first solver's library at the first failure;
+``stats.resolved``), and its plan warm-starts the next step; the back-off below applies to
+the SQP as to Fatrop. After a step that found no solution at all, the
 next step is IPOPT's alone. With the resolve Fatrop stops after ``resolve_after`` (40)
 iterations: on those swings its solves that converged took at most 31, its failures at
 least 36. Its failures come in runs (while the limits bind), so after a failure Fatrop backs
@@ -93,14 +113,17 @@ whose problem has no feasible point (53 of 60 steps fell back).
 **Real-time iteration.** With ``mode="rti"`` a step does not iterate: it linearises the
 problem once at the last plan shifted to the current knot (the constraints and the cost's
 residuals, so the QP's Hessian is the Gauss-Newton one) and applies the solution of that one
-QP (``qp_solver``: CasADi's active-set ``qrqp``, the fastest measured; ``osqp``, slower but
-the one of the two that stayed stable on the benchmark's swing to the shoulder limit; or
-``auto``, the default: qrqp while the last plan holds no bound active, OSQP once it does). The
+QP (``qp_solver``: ``hpipm``, the default, the fastest measured and stable on every case of
+the benchmark; CasADi's active-set ``qrqp``; ``osqp``, slower but stable on the swing to the
+shoulder limit, where qrqp was not; or ``auto``: qrqp while the last plan holds no bound
+active, OSQP once it does). The
 next step starts from this plan, so over the steps the iterations of a converged solve are
 spread over the control periods. Where the joint limits bind, the linearised QP can have no
 feasible point though the problem has one, and qrqp can hit its iteration limit or return
 NaN on it: the step then solves the same QP with OSQP (``stats.qp_retries``), and if that
-fails too, without the plan's joint limits (the torque limits stay; ``stats.relaxed``). With
+fails too, without the plan's joint limits (the torque limits stay; ``stats.relaxed``; with
+``hpipm`` that QP goes to qrqp: HPIPM bounds the rows left free by 1e8, and on the benchmark's
+infeasible start both it and OSQP failed on that QP where qrqp solved it). With
 ``rescue`` the same QP step rescues a converged step whose solvers fail (Fatrop, and IPOPT in
 the resolve below): it is applied before the fallback and counted in ``stats.rescued``. It
 is off by default: on the swing to the shoulder limit Fatrop once did not return from the
