@@ -852,6 +852,10 @@ class ArmMpc:
                                    ex * (de0[:, None] - (w * c)[:, None] * tt),
                                    ex * ((w * w * c)[:, None] * tt - (w * (c + de0))[:, None])]))
         self._deviation = np.stack(cols, axis=2)  # (9, 2N + 1, 6)
+        # the same, as CasADi matrices, converted once: a step slices them (a conversion from
+        # numpy costs about 0.1 us per number, 50 us for a step's base samples)
+        self._base_dm = ca.DM(self._base_table.ravel(order="F"))
+        self._target_dm = ca.DM(self._target_table.ravel(order="F"))
 
     def _grid_index(self, t: float) -> int | None:
         if not hasattr(self, "_base_table"):
@@ -884,6 +888,30 @@ class ArmMpc:
         if base_now is None or s.base_prediction == "plan":
             return B
         return B + self._deviation @ (base_now[:6] - B[0:6, 0])
+
+    def _step_inputs(self, t: float, base_now: NDArray[np.float64] | None
+                     ) -> tuple[ca.DM, ca.DM, NDArray[np.float64], NDArray[np.float64]]:
+        """What a step at t hands the wrapped solve besides the state: the planned base
+        samples (9 (2N + 1), column by column) and the targets (2 (N + 1)) as CasADi
+        matrices, sliced from the tables when t is on their grid; the told deviation ``e``
+        (6; zeros without ``base_now`` or with ``base_prediction="plan"``), whose response
+        the solve adds (:meth:`predicted_base`); and the predicted pose at t (x, z, pitch)."""
+        s = self.settings
+        j = self._grid_index(t)
+        if j is not None:
+            nb = 9 * (2 * s.horizon + 1)
+            bp = self._base_dm[18 * j:18 * j + nb]
+            tg = self._target_dm[2 * j:2 * (j + s.horizon + 1)]
+            b0 = self._base_table[:6, 2 * j]
+        else:
+            B = self._base_samples(t)
+            bp, tg = ca.DM(B.ravel(order="F")), ca.DM(self._targets(t).ravel(order="F"))
+            b0 = B[:6, 0]
+        if base_now is None or s.base_prediction == "plan":
+            e = np.zeros(2 * N_BASE)
+        else:
+            e = base_now[:6] - b0
+        return bp, tg, e, b0[:3] + self._deviation[:3, 0, :] @ e
 
     def _targets(self, t: float) -> NDArray[np.float64]:
         j = self._grid_index(t)
@@ -967,12 +995,19 @@ class ArmMpc:
         relaxed = kind == "qp-relaxed"
         N, nx, n, nz = self._N, self._nx, self.n, self._nz
         stage = nx + n
-        np_ = self._np  # the parameters
-        w = ca.MX.sym("w", np_ + n)
+        if not hasattr(self, "_base_table"):
+            self._tables()
+        nb, nt = 9 * (2 * N + 1), 2 * (N + 1)
+        a = ca.MX.sym("a", nx + n + 2 * N_BASE)  # x0, the torque being applied, e
+        bp = ca.MX.sym("B", nb)  # the planned base samples, column by column
+        tg = ca.MX.sym("P", nt)  # the targets
         z = ca.MX.sym("z", nz)
         lam = ca.MX.sym("lam_g", self._ng)
-        p, x0 = w[:np_], w[:nx]
-        u0 = w[np_:] if self.settings.formulation == "forward" else ca.MX.zeros(n)
+        x0, e = a[:nx], a[nx + n:]
+        # the horizon's base: the plan plus the told deviation's response (predicted_base)
+        dev = ca.DM(self._deviation.transpose(1, 0, 2).reshape(nb, 2 * N_BASE))
+        p = ca.vertcat(x0, bp + ca.mtimes(dev, e), tg, ca.DM(self._theta))
+        u0 = a[nx:nx + n] if self.settings.formulation == "forward" else ca.MX.zeros(n)
         if m == 0:
             z0 = ca.vertcat(x0, z[nx:])
         else:
@@ -1017,8 +1052,8 @@ class ArmMpc:
         head = ca.vertcat(plan[:, 0], ca.sum1(ca.sum2(plan)), active_tau, active_q,
                           sol["f"] if kind.startswith("nlp") else 0,
                           ca.norm_inf(sol["x"]) if kind.startswith("qp") else 0)
-        fn = ca.Function(f"arm_mpc_step_{m}", [w, z, lam], [zs, lam_out, plan, head],
-                         ["w", "z", "lam_g0"], ["x", "lam_g", "plan", "head"])
+        fn = ca.Function(f"arm_mpc_step_{m}", [a, bp, tg, z, lam], [zs, lam_out, plan, head],
+                         ["a", "B", "P", "z", "lam_g0"], ["x", "lam_g", "plan", "head"])
         self._solves[(m, kind)] = fn
         return fn
 
@@ -1049,12 +1084,11 @@ class ArmMpc:
             base_now = _check_vector("base state", base_now, 2 * N_BASE)
         if not math.isfinite(t):
             raise MpcError(f"mpc: time must be finite, got {t!r}")
-        B = self.predicted_base(t, base_now)
+        bp, tg, e, pose = self._step_inputs(t, base_now)
         if self._tau_last is None:  # the first step: as if the arm had been holding still
-            self._tau_last = self._hold(q_arm, B[0:3, 0])
+            self._tau_last = self._hold(q_arm, pose)
         x0 = np.concatenate([q_arm, v_arm, self._tau_last])[:self._nx]
-        w = np.concatenate([x0, B.ravel(order="F"), self._targets(t).ravel(order="F"),
-                            self._theta, self._tau_last])
+        w = (np.concatenate([x0, self._tau_last, e]), bp, tg)
         m, z0 = self._warm_start(t, x0)
         lam = self._lam_g if self._lam_g is not None else self._no_lam
         # the RTI's QP, linearised at a guess, may have no feasible point when the joint
@@ -1101,7 +1135,7 @@ class ArmMpc:
             else:
                 ok, status = False, f"{status} with a non-finite plan"
         if not ok:
-            tau = self._fallback(t, q_arm, B[0:3, 0], status, iters)
+            tau = self._fallback(t, q_arm, pose, status, iters)
         tau = np.clip(tau, -self.robot.arm_effort_limit, self.robot.arm_effort_limit)
         self._tau_last = tau
         self.stats.wall_s.append(time.perf_counter() - began)
@@ -1115,7 +1149,7 @@ class ArmMpc:
         self.stats.status.append(status)
         return tau.copy()
 
-    def _attempt(self, t: float, kinds: tuple[str, ...], m: int, w: NDArray, z0: ca.DM,
+    def _attempt(self, t: float, kinds: tuple[str, ...], m: int, w: tuple, z0: ca.DM,
                  lam: ca.DM, qps: tuple[str, ...]) -> tuple[bool, str, int, dict, tuple]:
         """The solves of ``kinds`` in turn from the guess ``z0`` (shifted by m), up to the
         first that succeeds: (success, status, iterations, the solver's stats, (z, lam_g,
@@ -1128,7 +1162,7 @@ class ArmMpc:
                     z, lam_g, plan, head, stats = self._sqp(m, w, z0, lam, qps)
                 else:
                     solve = self._solve(m, kind)
-                    z, lam_g, plan, head = solve.call([w, z0, lam])
+                    z, lam_g, plan, head = solve.call([*w, z0, lam])
                     head = head.nonzeros()
                     stats = solve.stats()
                 if kind.startswith("qp"):  # one SQP iteration: the QP's own success
@@ -1159,7 +1193,7 @@ class ArmMpc:
         self._solved_by = None
         return False, first[0], first[1], stats, (None, None, None, None)
 
-    def _sqp(self, m: int, w: NDArray, z0: ca.DM, lam: ca.DM, qps: tuple[str, ...]
+    def _sqp(self, m: int, w: tuple, z0: ca.DM, lam: ca.DM, qps: tuple[str, ...]
              ) -> tuple[ca.DM, ca.DM, ca.DM, list[float], dict]:
         """The converged step of ``solver="sqp"``: Gauss-Newton SQP iterations with full steps
         (the RTI's QP, from the guess ``z0`` shifted by m, then from each iterate), until the
@@ -1177,7 +1211,7 @@ class ArmMpc:
         for it in range(1, s.sqp_max_iter + 1):
             for kind in kinds:
                 solve = self._solve(m if it == 1 else 0, kind)
-                out = solve.call([w, z, lam_g])
+                out = solve.call([*w, z, lam_g])
                 st = solve.stats()
                 solved = bool(st.get("success", False)) and \
                     math.isfinite(out[3].nonzeros()[n])
