@@ -31,3 +31,13 @@ class SlidingBox:
 
     def contains(self, t, x, z):
         return self.margin(t, x, z) > 0.0
+
+    def margins(self, t, xz):
+        """:meth:`margin` of the points ``xz`` (M, 2) at the times ``t`` (M,), vectorised (the
+        solvability searches ask for grids of points)."""
+        import numpy as np
+
+        t, xz = np.asarray(t, dtype=float), np.asarray(xz, dtype=float)
+        lo = self.x0 + self.vx * t
+        return np.minimum.reduce([xz[:, 0] - lo, lo + self.width - xz[:, 0],
+                                  xz[:, 1] - self.zmin, self.zmax - xz[:, 1]])

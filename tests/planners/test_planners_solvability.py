@@ -76,6 +76,21 @@ def test_witness_passes_the_planners_dense_recheck_and_repeats():
     np.testing.assert_array_equal(again[1], cert.xz)
 
 
+def test_a_region_without_vectorised_margins_is_asked_point_by_point():
+    from planners.solvability import _margins
+
+    class PointByPoint:  # the region protocol's least: margin(t, x, z) only
+        def __init__(self, box):
+            self.margin = box.margin
+
+    box = SlidingBox(vx=0.3)
+    xz = np.random.default_rng(0).uniform((0.0, 0.0), (4.0, 4.0), (50, 2))
+    t = np.linspace(0.0, 10.0, 50)
+    scalar = _margins(PointByPoint(box), t, xz)
+    np.testing.assert_allclose(_margins(box, t, xz), scalar, rtol=0, atol=1e-12)
+    assert scalar[0] == box.margin(0.0, *xz[0]) and np.any(scalar < 0) and np.any(scalar > 0)
+
+
 def test_without_any_valid_grid_motion_there_is_no_witness_and_the_verdict_is_undecided():
     # a box 12 cm wide sliding at 0.9 m/s: followable at vmax = 1 m/s, but at t = 0.5 s the
     # 20 cm world grid has no point inside it
