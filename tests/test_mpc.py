@@ -302,7 +302,7 @@ def test_a_solver_exception_applies_the_last_feasible_plan(default_robot):
         def call(self, args):
             raise RuntimeError("Error in Function::call for 'arm_mpc'\nsomething broke")
 
-    mpc._solve = lambda m, kind="nlp": Broken()  # the rescue's QP too
+    mpc._solve = lambda m, kind="nlp", tabled=True: Broken()  # the rescue's QP too
     for k in (1, 2):
         tau = mpc.step(k * 0.05, q0, np.zeros(2))
         np.testing.assert_allclose(tau, planned[:, k])

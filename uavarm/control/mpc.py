@@ -666,6 +666,10 @@ def _joint_rows(lbg: NDArray, ubg: NDArray, N: int, nx: int, n: int,
 
 
 def _check_vector(name: str, value, size: int) -> NDArray[np.float64]:
+    if type(value) is np.ndarray and value.dtype == np.float64 and value.shape == (size,):
+        if not np.isfinite(value).all():  # the common case, checked at less cost
+            raise MpcError(f"mpc: {name} is not finite: {value.tolist()}")
+        return value
     try:
         a = np.asarray(value, dtype=float).reshape(-1)
     except (TypeError, ValueError):
@@ -890,28 +894,27 @@ class ArmMpc:
         return B + self._deviation @ (base_now[:6] - B[0:6, 0])
 
     def _step_inputs(self, t: float, base_now: NDArray[np.float64] | None
-                     ) -> tuple[ca.DM, ca.DM, NDArray[np.float64], NDArray[np.float64]]:
-        """What a step at t hands the wrapped solve besides the state: the planned base
-        samples (9 (2N + 1), column by column) and the targets (2 (N + 1)) as CasADi
-        matrices, sliced from the tables when t is on their grid; the told deviation ``e``
-        (6; zeros without ``base_now`` or with ``base_prediction="plan"``), whose response
-        the solve adds (:meth:`predicted_base`); and the predicted pose at t (x, z, pitch)."""
+                     ) -> tuple[tuple, NDArray[np.float64], NDArray[np.float64]]:
+        """What a step at t hands the wrapped solve besides the state: when t is on the
+        tables' grid, its knot there ((j,): the solve reads the planned base samples and the
+        targets from the tables it holds), else ((), the base samples (9 (2N + 1), column by
+        column), the targets (2 (N + 1))); the told deviation ``e`` (6; zeros without
+        ``base_now`` or with ``base_prediction="plan"``), whose response the solve adds
+        (:meth:`predicted_base`); and the predicted pose at t (x, z, pitch)."""
         s = self.settings
         j = self._grid_index(t)
         if j is not None:
-            nb = 9 * (2 * s.horizon + 1)
-            bp = self._base_dm[18 * j:18 * j + nb]
-            tg = self._target_dm[2 * j:2 * (j + s.horizon + 1)]
+            extra = ((float(j),),)
             b0 = self._base_table[:6, 2 * j]
         else:
             B = self._base_samples(t)
-            bp, tg = ca.DM(B.ravel(order="F")), ca.DM(self._targets(t).ravel(order="F"))
+            extra = ((), ca.DM(B.ravel(order="F")), ca.DM(self._targets(t).ravel(order="F")))
             b0 = B[:6, 0]
         if base_now is None or s.base_prediction == "plan":
             e = np.zeros(2 * N_BASE)
         else:
             e = base_now[:6] - b0
-        return bp, tg, e, b0[:3] + self._deviation[:3, 0, :] @ e
+        return extra, e, b0[:3] + self._deviation[:3, 0, :] @ e
 
     def _targets(self, t: float) -> NDArray[np.float64]:
         j = self._grid_index(t)
@@ -976,7 +979,7 @@ class ArmMpc:
             self._qps[plugin] = _rti_qp_solver(plugin, self._rti)
         return self._qps[plugin]
 
-    def _solve(self, m: int, kind: str = "nlp") -> ca.Function:
+    def _solve(self, m: int, kind: str = "nlp", tabled: bool = True) -> ca.Function:
         """The solve of one step as one CasADi function (built once per shift m), so that the
         arrays cross between Python and CasADi once: ``(w, z, lam_g) -> (z*, lam_g*, plan,
         head)``. ``w`` is the parameters and the torque being applied (n); ``z`` the solution
@@ -987,7 +990,7 @@ class ArmMpc:
         plan; active torque bounds; active joint bounds]`` (the sum is not finite when an
         entry is not; the counts as :class:`MpcStats` says). In ``rti`` mode the solve is one
         QP from the shifted plan (module docstring)."""
-        fn = self._solves.get((m, kind))
+        fn = self._solves.get((m, kind, tabled))
         if fn is not None:
             return fn
         if kind.startswith("qp"):
@@ -998,12 +1001,19 @@ class ArmMpc:
         if not hasattr(self, "_base_table"):
             self._tables()
         nb, nt = 9 * (2 * N + 1), 2 * (N + 1)
-        a = ca.MX.sym("a", nx + n + 2 * N_BASE)  # x0, the torque being applied, e
-        bp = ca.MX.sym("B", nb)  # the planned base samples, column by column
-        tg = ca.MX.sym("P", nt)  # the targets
+        # x0, the torque being applied, e and, tabled, the knot j of the tables' grid
+        a = ca.MX.sym("a", nx + n + 2 * N_BASE + (1 if tabled else 0))
         z = ca.MX.sym("z", nz)
         lam = ca.MX.sym("lam_g", self._ng)
-        x0, e = a[:nx], a[nx + n:]
+        x0, e = a[:nx], a[nx + n:nx + n + 2 * N_BASE]
+        if tabled:  # the planned base samples and the targets read from the run's tables
+            j = a[-1]
+            bp = ca.MX(self._base_dm)[18 * j + ca.DM(np.arange(nb))]
+            tg = ca.MX(self._target_dm)[2 * j + ca.DM(np.arange(nt))]
+            inputs, names = [a], ["a"]
+        else:  # given: the planned base samples, column by column, and the targets
+            bp, tg = ca.MX.sym("B", nb), ca.MX.sym("P", nt)
+            inputs, names = [a, bp, tg], ["a", "B", "P"]
         # the horizon's base: the plan plus the told deviation's response (predicted_base)
         dev = ca.DM(self._deviation.transpose(1, 0, 2).reshape(nb, 2 * N_BASE))
         p = ca.vertcat(x0, bp + ca.mtimes(dev, e), tg, ca.DM(self._theta))
@@ -1052,9 +1062,9 @@ class ArmMpc:
         head = ca.vertcat(plan[:, 0], ca.sum1(ca.sum2(plan)), active_tau, active_q,
                           sol["f"] if kind.startswith("nlp") else 0,
                           ca.norm_inf(sol["x"]) if kind.startswith("qp") else 0)
-        fn = ca.Function(f"arm_mpc_step_{m}", [a, bp, tg, z, lam], [zs, lam_out, plan, head],
-                         ["a", "B", "P", "z", "lam_g0"], ["x", "lam_g", "plan", "head"])
-        self._solves[(m, kind)] = fn
+        fn = ca.Function(f"arm_mpc_step_{m}", [*inputs, z, lam], [zs, lam_out, plan, head],
+                         [*names, "z", "lam_g0"], ["x", "lam_g", "plan", "head"])
+        self._solves[(m, kind, tabled)] = fn
         return fn
 
     # ------------------------------------------------------------------ stepping
@@ -1084,11 +1094,11 @@ class ArmMpc:
             base_now = _check_vector("base state", base_now, 2 * N_BASE)
         if not math.isfinite(t):
             raise MpcError(f"mpc: time must be finite, got {t!r}")
-        bp, tg, e, pose = self._step_inputs(t, base_now)
+        extra, e, pose = self._step_inputs(t, base_now)
         if self._tau_last is None:  # the first step: as if the arm had been holding still
             self._tau_last = self._hold(q_arm, pose)
         x0 = np.concatenate([q_arm, v_arm, self._tau_last])[:self._nx]
-        w = (np.concatenate([x0, self._tau_last, e]), bp, tg)
+        w = (np.concatenate([x0, self._tau_last, e, extra[0]]), *extra[1:])
         m, z0 = self._warm_start(t, x0)
         lam = self._lam_g if self._lam_g is not None else self._no_lam
         # the RTI's QP, linearised at a guess, may have no feasible point when the joint
@@ -1140,8 +1150,12 @@ class ArmMpc:
         self._tau_last = tau
         self.stats.wall_s.append(time.perf_counter() - began)
         self.stats.cpu_s.append(time.process_time() - began_cpu)
-        inner = stats["fatrop"].get("time_total") if "fatrop" in stats else \
-            sum(v for k, v in stats.items() if k.startswith("t_wall_")) or None
+        if "fatrop" in stats:
+            inner = stats["fatrop"].get("time_total")
+        elif self._solved_by is None or self._solved_by.startswith("nlp"):
+            inner = sum(v for k, v in stats.items() if k.startswith("t_wall_")) or None
+        else:  # the QP solvers' stats hold no time of their own
+            inner = None
         self.stats.solver_s.append(float(inner) if inner is not None else float("nan"))
         self.stats.iterations.append(iters)
         self.stats.active_torque.append(active[0])
@@ -1161,7 +1175,7 @@ class ArmMpc:
                 if kind == "sqp":
                     z, lam_g, plan, head, stats = self._sqp(m, w, z0, lam, qps)
                 else:
-                    solve = self._solve(m, kind)
+                    solve = self._solve(m, kind, len(w) == 1)
                     z, lam_g, plan, head = solve.call([*w, z0, lam])
                     head = head.nonzeros()
                     stats = solve.stats()
@@ -1210,7 +1224,7 @@ class ArmMpc:
         kinds = [k for k in qps if k != "qp-relaxed"]
         for it in range(1, s.sqp_max_iter + 1):
             for kind in kinds:
-                solve = self._solve(m if it == 1 else 0, kind)
+                solve = self._solve(m if it == 1 else 0, kind, len(w) == 1)
                 out = solve.call([*w, z, lam_g])
                 st = solve.stats()
                 solved = bool(st.get("success", False)) and \
