@@ -1146,7 +1146,8 @@ class ArmMpc:
                 ok, status = False, f"{status} with a non-finite plan"
         if not ok:
             tau = self._fallback(t, q_arm, pose, status, iters)
-        tau = np.clip(tau, -self.robot.arm_effort_limit, self.robot.arm_effort_limit)
+        eff = self.robot.arm_effort_limit
+        tau = np.minimum(np.maximum(tau, -eff), eff)
         self._tau_last = tau
         self.stats.wall_s.append(time.perf_counter() - began)
         self.stats.cpu_s.append(time.process_time() - began_cpu)
@@ -1180,7 +1181,7 @@ class ArmMpc:
                     head = head.nonzeros()
                     stats = solve.stats()
                 if kind.startswith("qp"):  # one SQP iteration: the QP's own success
-                    stats = dict(stats, iter_count=1)
+                    stats["iter_count"] = 1  # (a fresh dict at every call)
                 ok = bool(stats.get("success", False))
                 status = str(stats.get("return_status", ""))
                 if not isinstance(stats.get("return_status"), str):  # Fatrop's flag: a number
