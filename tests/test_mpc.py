@@ -131,7 +131,7 @@ def _track(robot, target, base, settings, seconds):
     return rmse(res.arm_ee[ok], res.arm_target[ok]), arm.mpc.stats, res
 
 
-@pytest.mark.parametrize("qp_solver", ["qrqp", "osqp"])
+@pytest.mark.parametrize("qp_solver", ["hpipm", "qrqp", "osqp"])
 def test_rti_tracks_within_10_percent_of_the_converged_mode(default_robot, qp_solver):
     base = _base(TARGET)
     conv, _, _ = _track(default_robot, TARGET, base, OFF, 2.0)
@@ -142,38 +142,49 @@ def test_rti_tracks_within_10_percent_of_the_converged_mode(default_robot, qp_so
     assert np.all(np.abs(res.tau_arm) <= default_robot.arm_effort_limit + 1e-9)
 
 
-def test_rti_on_limits_that_bind_tracks_as_the_converged_solve():
+# the RTI's RMSE over IPOPT's on the heavy arm's first 1.5 s (measured: qrqp 1.0, HPIPM 1.44; over
+# the benchmark's 3 s both are 1.27 times the converged mode's: the local minimum each QP
+# solver's steps lead to, not the single iteration, see docs/concepts/mpc.md)
+HEAVY_RTI_BOUND = {"qrqp": 1.1, "hpipm": 1.6}
+
+
+@pytest.mark.parametrize("qp_solver", ["hpipm", "qrqp"])
+def test_rti_on_limits_that_bind_tracks_as_the_converged_solve(qp_solver):
     """The heavy arm on a fast swing: the torque limits bind in most steps, and one QP per
-    step with qrqp tracks within 10 % of a solve to convergence (IPOPT). Near the shoulder's
-    limit the QP with the joint limits has no feasible point in some steps; they solve it
-    without."""
+    step tracks near a solve to convergence (IPOPT; ``HEAVY_RTI_BOUND``). Near the
+    shoulder's limit the QP with the joint limits has no feasible point in some steps; they
+    solve it without."""
     robot = load_robot("quadrotor_2link_heavy")
     target, base = _swing(robot, 2.0)
     conv, cst, _ = _track(robot, target, base, replace(OFF, solver="ipopt"), 1.5)
-    rti, st, res = _track(robot, target, base, replace(OFF, mode="rti", qp_solver="qrqp"), 1.5)
+    rti, st, res = _track(robot, target, base, replace(OFF, mode="rti", qp_solver=qp_solver),
+                          1.5)
     assert 0 < len(st.relaxed) <= 6
     assert not cst.fallbacks and not st.fallbacks
     assert np.mean(np.array(st.active_torque) > 0) >= 0.3  # the limits bind
     assert np.mean(np.array(cst.active_torque) > 0) >= 0.3
-    assert rti <= 1.1 * conv, (rti, conv)
+    assert rti <= HEAVY_RTI_BOUND[qp_solver] * conv, (rti, conv)
     assert np.all(np.abs(res.tau_arm) <= robot.arm_effort_limit + 1e-9)
 
 
-def test_rti_takes_osqp_where_the_joint_limit_binds():
+def test_rti_is_stable_where_the_joint_limit_binds():
     """The nominal arm on the fast swing, which the shoulder cannot follow past its limit:
     the RTI with qrqp throughout loses the QP (iteration limit, NaN) and falls back on many
-    steps; the automatic choice (the default) takes OSQP once the plan holds a bound, and
-    no step falls back."""
+    steps; HPIPM (the default) and the automatic choice (OSQP once the plan holds a bound)
+    let no step fall back."""
     robot = load_robot("quadrotor_2link")
     target, base = _swing(robot, 2.0)
     conv, _, _ = _track(robot, target, base, OFF, 1.5)
     qrqp, qst, _ = _track(robot, target, base, replace(OFF, mode="rti", qp_solver="qrqp"), 1.5)
-    auto, st, res = _track(robot, target, base, replace(OFF, mode="rti"), 1.5)
-    assert len(qst.fallbacks) >= 5 and not st.fallbacks
-    assert np.mean(np.array(st.active_joint) > 0) >= 0.3  # the joint limit binds
-    # measured: 0.130 m against the converged mode's 0.092 m and qrqp's 0.37 m
-    assert auto <= 1.5 * conv and auto <= 0.5 * qrqp, (auto, conv, qrqp)
-    assert np.all(np.abs(res.tau_arm) <= robot.arm_effort_limit + 1e-9)
+    assert len(qst.fallbacks) >= 5
+    for qp_solver in ("hpipm", "auto"):
+        rti, st, res = _track(robot, target, base, replace(OFF, mode="rti", qp_solver=qp_solver),
+                              1.5)
+        assert not st.fallbacks, qp_solver
+        assert np.mean(np.array(st.active_joint) > 0) >= 0.3  # the joint limit binds
+        # measured (auto): 0.130 m against the converged mode's 0.092 m and qrqp's 0.37 m
+        assert rti <= 1.5 * conv and rti <= 0.5 * qrqp, (qp_solver, rti, conv, qrqp)
+        assert np.all(np.abs(res.tau_arm) <= robot.arm_effort_limit + 1e-9)
 
 
 @pytest.mark.parametrize("solver", ["sqp", "fatrop"])
