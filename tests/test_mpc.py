@@ -8,6 +8,7 @@ import json
 import os
 from dataclasses import replace
 
+import casadi as ca
 import numpy as np
 import pytest
 
@@ -87,6 +88,32 @@ def test_predicted_base_is_the_plan_plus_a_deviation_the_base_loops_steer_to_zer
     blind = ArmMpc(default_robot, TARGET, _base(TARGET),
                    MpcSettings(horizon=10, codegen="off", base_prediction="plan"))
     np.testing.assert_array_equal(blind.predicted_base(t, told), plan)
+
+
+def test_the_solve_reads_the_tables_as_the_predicted_base_and_targets_say(default_robot):
+    """On the tables' grid the solve reads a step's base samples and targets by its knot and
+    adds the told deviation's response itself; off the grid the planned samples and the
+    targets are handed over. Both give the same step (to 1e-9)."""
+    mpc = ArmMpc(default_robot, TARGET, _base(TARGET), MpcSettings(horizon=6, codegen="off"))
+    t, j = 0.75, 15
+    plan = mpc.predicted_base(t)
+    told = np.concatenate([plan[0:3, 0] + (0.05, -0.02, 0.1), plan[3:6, 0] + (0.1, 0.0, -0.8)])
+    (knot,), e, pose = mpc._step_inputs(t, told)
+    assert knot == (float(j),)
+    np.testing.assert_allclose(pose, told[:3], atol=1e-12)
+    q0 = default_robot.ik(TARGET.p[0], base=tuple(pose), branch="positive")
+    tau = mpc._hold(q0, pose)
+    a = np.concatenate([q0, np.zeros(2), tau, tau, e])
+    z = ca.DM(np.tile(np.concatenate([q0, np.zeros(2), tau, tau]), 7)[:mpc._nz])
+    lam = ca.DM.zeros(mpc._ng)
+    tabled = mpc._solve(0, "qp", True).call([np.append(a, float(j)), z, lam])
+    given = mpc._solve(0, "qp", False).call(
+        [a, ca.DM(plan.ravel(order="F")), ca.DM(mpc._targets(t).ravel(order="F")), z, lam])
+    for x, y in zip(tabled, given, strict=True):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=0, atol=1e-9)
+    # off the grid, step() hands the samples over
+    (none, *extra), _, _ = mpc._step_inputs(t + 0.01, told)
+    assert none == () and len(extra) == 2
 
 
 @pytest.mark.parametrize("formulation", ["forward", "inverse"])
