@@ -40,7 +40,9 @@ converged step, and the per-arm-size libraries against the per-variant ones (the
 compiled solver for every variant).
 
 ``robots``: the earlier runs (forward and inverse formulation, compiled and on the SX virtual
-machine, free base) on the 2- and the 3-joint variant, and the ratios of their figures.
+machine, free base) on the 2- and the 3-joint variant, and the ratios of their figures; their
+sequential step times move with the machine's load, so each robot's ``interleaved`` gives the
+prescribed-base runs' step times again, replayed one step after the other.
 
     uv run python benchmarks/mpc.py [--seconds 3] [--robots quadrotor_2link quadrotor_3link]
 """
@@ -342,6 +344,27 @@ def interleaved(seconds: float) -> dict:
     return out
 
 
+def interleaved_robot(robot, target, base, seconds: float) -> dict:
+    """The prescribed-base runs of ``RUNS`` on one robot, replayed on the inputs of the first
+    one's closed loop one step after the other (the order rotated each step), so that the
+    machine's load touches them alike: median step [ms] and the reference's over each."""
+    first = RUNS[0][1]
+    rec = _Recorder(MpcArm(robot, target, base, first))
+    simulate(robot, base, target, rec, SimSettings(base_mode="prescribed"), duration=seconds)
+    arms = {name: (_Reference(robot, target, base, settings) if name == REFERENCE else
+                   MpcArm(robot, target, base, settings))
+            for name, settings, mode in RUNS if mode == "prescribed"}
+    names = list(arms)
+    for k, (t, q, v, b) in enumerate(rec.inputs):
+        for name in names[k % len(names):] + names[:k % len(names)]:
+            arms[name].step(t, q, v, b)
+    wall = {name: np.array(arm.wall[1:] if name == REFERENCE else arm.mpc.stats.wall_s[1:])
+            for name, arm in arms.items()}
+    med = {name: float(np.median(w) * 1e3) for name, w in wall.items()}
+    return {"steps": len(rec.inputs), "medians_ms": med,
+            "speedup_vs_reference": {name: med[REFERENCE] / m for name, m in med.items()}}
+
+
 def run_robots(specs: list[str], seconds: float) -> dict:
     target, base = ridge_task()
     out: dict = {"robots": {}}
@@ -359,6 +382,8 @@ def run_robots(specs: list[str], seconds: float) -> dict:
         ref = runs[REFERENCE]["step_median_ms"]
         for row in runs.values():
             row["speedup_vs_reference"] = ref / row["step_median_ms"]
+    for spec, robot in robots.items():  # the step times again, interleaved
+        out["robots"][spec]["interleaved"] = interleaved_robot(robot, target, base, seconds)
     if len(specs) >= 2:  # the second robot's figures over the first's, same run
         a, b = (out["robots"][r]["runs"] for r in specs[:2])
         out["ratios"] = {
