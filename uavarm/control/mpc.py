@@ -197,8 +197,8 @@ BASE_PREDICTIONS = ("deviation", "plan")
 CODEGEN = ("auto", "on", "off")
 HESSIANS = ("gauss-newton", "exact")
 MODES = ("converged", "rti")
-# the RTI's QP (CasADi conic plugins; Fatrop's conic refused our stage structure, CasADi
-# 3.8.2, and HPIPM needs it stated by hand)
+# the QP of the RTI and of the SQP (CasADi conic plugins; HPIPM detects the stage structure of
+# our stage-wise declaration by itself, Fatrop's conic refused it, CasADi 3.8.2)
 QP_SOLVERS = ("hpipm", "auto", "qrqp", "osqp")
 LIBRARIES = ("per-arm-size", "per-variant")
 COLD_STARTS = ("binding", "never")
@@ -277,16 +277,17 @@ class MpcSettings:
     # benchmark's swing to the shoulder limit, Fatrop (CasADi 3.8.2) did not return from a
     # warm start such a step had left
     rescue: bool = False
-    # a converged Fatrop step that fails is solved again by IPOPT (exact Hessian) on the same
-    # problem from the same warm start before the rescue and the fallback (module docstring)
+    # a converged step where the first solver (the SQP, Fatrop) fails is solved again by IPOPT
+    # (exact Hessian) on the same problem from the same warm start before the rescue and the
+    # fallback (module docstring)
     resolve: bool = True
     # with the resolve, Fatrop stops after this many iterations and IPOPT takes the step over
     # (on the benchmark's binding swings Fatrop's solves that converged took at most 31, its
     # failures at least 36)
     resolve_after: int = 40
-    # with the resolve, after a step where Fatrop failed the next 1, 2, 4, ... (up to this
-    # many) steps go to IPOPT alone, doubling while Fatrop keeps failing (its failures come in
-    # runs where the limits bind); 0: Fatrop tries every step
+    # with the resolve, after a step where the first solver failed the next 1, 2, 4, ... (up
+    # to this many) steps go to IPOPT alone, doubling while it keeps failing (its failures
+    # come in runs where the limits bind); 0: the first solver tries every step
     resolve_backoff: int = 8
     # binding: a converged step whose plan holds a bound active is solved again from the cold
     # guess (every variable 0 but the initial state) and the plan of lower cost applied
@@ -356,8 +357,8 @@ class MpcStats:
     relaxed: list[float] = field(default_factory=list)
     # [s] times the RTI's QP failed with qrqp and OSQP solved it
     qp_retries: list[float] = field(default_factory=list)
-    # [s] times IPOPT solved a converged step (resolve): after Fatrop failed on it, or alone
-    # while Fatrop backs off (resolve_backoff)
+    # [s] times IPOPT solved a converged step (resolve): after the first solver (the SQP,
+    # Fatrop) failed on it, or alone while that one backs off (resolve_backoff)
     resolved: list[float] = field(default_factory=list)
     # [s] times the solve from the cold guess found the plan of lower cost (cold_start)
     cold: list[float] = field(default_factory=list)
@@ -480,7 +481,8 @@ def _rti_qp_data(x: ca.MX, p: ca.MX, g: ca.MX, terms: list) -> ca.Function:
 
 
 def _rti_qp_solver(plugin: str, rti: ca.Function) -> ca.Function:
-    """The conic (QP) solver of the RTI step, on the sparsity of ``rti``'s H and A."""
+    """The conic (QP) solver of the RTI step and of the SQP's iterations, on the sparsity of
+    ``rti``'s H and A."""
     structure = {"h": rti.sparsity_out(0), "a": rti.sparsity_out(3)}
     if plugin == "hpipm":
         opts = {"print_time": False, "error_on_fail": False,
@@ -810,8 +812,8 @@ class ArmMpc:
         self._stale = self._binding = False
         self._skip = self._backoff = 0  # steps left for IPOPT alone; the current back-off
         self._solved_by: str | None = None  # the kind of solve whose plan was applied
-        # the wrapped solve of each warm-start shift (and whether the joint limits are left out)
-        self._solves: dict[tuple[int, bool], ca.Function] = {}
+        # the wrapped solve of each warm-start shift, kind of solve and input form (_solve)
+        self._solves: dict[tuple[int, str, bool], ca.Function] = {}
         self._lam_g: ca.DM | None = None
         self._tau_last: NDArray | None = None
         # the last feasible solution (DM, in the solver's order), its torques (DM, n x N), time
@@ -856,8 +858,9 @@ class ArmMpc:
                                    ex * (de0[:, None] - (w * c)[:, None] * tt),
                                    ex * ((w * w * c)[:, None] * tt - (w * (c + de0))[:, None])]))
         self._deviation = np.stack(cols, axis=2)  # (9, 2N + 1, 6)
-        # the same, as CasADi matrices, converted once: a step slices them (a conversion from
-        # numpy costs about 0.1 us per number, 50 us for a step's base samples)
+        # the same, as CasADi matrices, converted once: the wrapped solve holds them and reads a
+        # step's samples by its knot (a conversion from numpy costs about 0.1 us per number,
+        # 50 us for a step's base samples)
         self._base_dm = ca.DM(self._base_table.ravel(order="F"))
         self._target_dm = ca.DM(self._target_table.ravel(order="F"))
 
@@ -947,8 +950,9 @@ class ArmMpc:
             self._rti = _rti_qp_data(*self._qp_parts).expand()
 
     def _ipopt(self) -> ca.Function:
-        """IPOPT on the same NLP with its exact Hessian, the resolve of a failed Fatrop step
-        (built at the first failure; compiled and cached as the NLP is, when it is)."""
+        """IPOPT on the same NLP with its exact Hessian, the resolve of a step where the first
+        solver (the SQP, Fatrop) failed (built at the first failure; compiled and cached
+        beside the first solver's library, when that is compiled)."""
         if self._resolver is not None:
             return self._resolver
         s = self.settings
@@ -980,16 +984,21 @@ class ArmMpc:
         return self._qps[plugin]
 
     def _solve(self, m: int, kind: str = "nlp", tabled: bool = True) -> ca.Function:
-        """The solve of one step as one CasADi function (built once per shift m), so that the
-        arrays cross between Python and CasADi once: ``(w, z, lam_g) -> (z*, lam_g*, plan,
-        head)``. ``w`` is the parameters and the torque being applied (n); ``z`` the solution
-        to warm-start from, shifted by m knots (the last state and input repeated; the input
-        of the stage shifted in is the applied torque, forward, or zero) with its first state
-        set to x0; ``lam_g`` the constraint multipliers (IPOPT warm start). Out: the
-        solution, its multipliers, the torque plan (n, N) and ``[tau at knot 0; sum of the
-        plan; active torque bounds; active joint bounds]`` (the sum is not finite when an
-        entry is not; the counts as :class:`MpcStats` says). In ``rti`` mode the solve is one
-        QP from the shifted plan (module docstring)."""
+        """The solve of one step as one CasADi function (built once per shift m, kind and
+        input form), so that the arrays cross between Python and CasADi once: tabled, ``(a,
+        z, lam_g) -> (z*, lam_g*, plan, head)``, else ``(a, B, P, z, lam_g) -> ...``. ``a``
+        is x0, the torque being applied (n), the told deviation e (6) and, tabled, the knot j
+        of the tables' grid, from which the solve reads the planned base samples and the
+        targets (it holds the run's tables); else ``B`` and ``P`` are those samples (see
+        :meth:`_step_inputs`). The solve adds e's response to the base (:meth:`predicted_base`).
+        ``z`` is the solution to warm-start from, shifted by m knots (the last state and input
+        repeated; the input of the stage shifted in is the applied torque, forward, or zero)
+        with its first state set to x0; ``lam_g`` the constraint multipliers (IPOPT warm
+        start). Out: the solution, its multipliers, the torque plan (n, N) and ``[tau at knot
+        0; sum of the plan; active torque bounds; active joint bounds; the NLP's cost (0 for
+        a QP); the QP step's largest entry (0 for an NLP)]`` (the sum is not finite when an
+        entry is not; the counts as :class:`MpcStats` says). A ``qp`` kind is one QP from the
+        shifted plan (the RTI's step, the SQP's iteration; module docstring)."""
         fn = self._solves.get((m, kind, tabled))
         if fn is not None:
             return fn
