@@ -116,8 +116,9 @@ REFERENCE = RUNS[-1][0]
 
 # the converged mode as the issue measured it: Fatrop, one library per robot
 TODAY = "converged, Fatrop, per-variant library"
+TODAY_SETTINGS = MpcSettings(solver="fatrop", library="per-variant", resolve=False)
 MODES = (  # name, settings (None: the reference)
-    (TODAY, MpcSettings(solver="fatrop", library="per-variant", resolve=False)),
+    (TODAY, TODAY_SETTINGS),
     ("converged", MpcSettings()),  # the Gauss-Newton SQP on HPIPM, IPOPT's resolve
     # the SQP without the resolve: the local solution its own iterations reach
     ("converged, SQP alone", MpcSettings(resolve=False)),
@@ -127,7 +128,7 @@ MODES = (  # name, settings (None: the reference)
     ("reference Opti+IPOPT", None),
 )
 INTERLEAVED = (  # the variants of the interleaved step times (the first: the denominator)
-    (TODAY, MpcSettings(solver="fatrop", library="per-variant", resolve=False)),
+    (TODAY, TODAY_SETTINGS),
     ("converged", MpcSettings()),
     ("converged, per-variant library", MpcSettings(library="per-variant")),
     ("converged, Fatrop", MpcSettings(solver="fatrop")),

@@ -98,8 +98,8 @@ def test_the_solve_reads_the_tables_as_the_predicted_base_and_targets_say(defaul
     t, j = 0.75, 15
     plan = mpc.predicted_base(t)
     told = np.concatenate([plan[0:3, 0] + (0.05, -0.02, 0.1), plan[3:6, 0] + (0.1, 0.0, -0.8)])
-    (knot,), e, pose = mpc._step_inputs(t, told)
-    assert knot == (float(j),)
+    knot, given, e, pose = mpc._step_inputs(t, told)
+    assert knot == (float(j),) and given == ()
     np.testing.assert_allclose(pose, told[:3], atol=1e-12)
     q0 = default_robot.ik(TARGET.p[0], base=tuple(pose), branch="positive")
     tau = mpc._hold(q0, pose)
@@ -112,8 +112,8 @@ def test_the_solve_reads_the_tables_as_the_predicted_base_and_targets_say(defaul
     for x, y in zip(tabled, given, strict=True):
         np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=0, atol=1e-9)
     # off the grid, step() hands the samples over
-    (none, *extra), _, _ = mpc._step_inputs(t + 0.01, told)
-    assert none == () and len(extra) == 2
+    knot, given, _, _ = mpc._step_inputs(t + 0.01, told)
+    assert knot == () and len(given) == 2
 
 
 @pytest.mark.parametrize("formulation", ["forward", "inverse"])

@@ -802,7 +802,6 @@ class ArmMpc:
         elif solver is None:
             solver = ca.nlpsol("arm_mpc", s.solver, nlp, dict(opts, expand=True))
         self._solver = solver
-        self._np = opti.p.shape[0]
         self._ng = self._lbg0.size
         self._joint_rows = _joint_rows(self._lbg0, self._ubg0, N, nx, n, robot)
         self._no_lam = ca.DM.zeros(self._ng)
@@ -897,27 +896,29 @@ class ArmMpc:
         return B + self._deviation @ (base_now[:6] - B[0:6, 0])
 
     def _step_inputs(self, t: float, base_now: NDArray[np.float64] | None
-                     ) -> tuple[tuple, NDArray[np.float64], NDArray[np.float64]]:
-        """What a step at t hands the wrapped solve besides the state: when t is on the
-        tables' grid, its knot there ((j,): the solve reads the planned base samples and the
-        targets from the tables it holds), else ((), the base samples (9 (2N + 1), column by
-        column), the targets (2 (N + 1))); the told deviation ``e`` (6; zeros without
-        ``base_now`` or with ``base_prediction="plan"``), whose response the solve adds
-        (:meth:`predicted_base`); and the predicted pose at t (x, z, pitch)."""
+                     ) -> tuple[tuple, tuple, NDArray[np.float64], NDArray[np.float64]]:
+        """What a step at t hands the wrapped solve besides the state: ``(knot, given, e,
+        pose)``. When t is on the tables' grid, ``knot = (j,)`` (the solve reads the planned
+        base samples and the targets from the tables it holds) and ``given = ()``; else
+        ``knot = ()`` and ``given`` = (the base samples (9 (2N + 1), column by column), the
+        targets (2 (N + 1))). ``e`` is the told deviation (6; zeros without ``base_now`` or
+        with ``base_prediction="plan"``), whose response the solve adds
+        (:meth:`predicted_base`); ``pose`` the predicted pose at t (x, z, pitch)."""
         s = self.settings
         j = self._grid_index(t)
         if j is not None:
-            extra = ((float(j),),)
+            knot, given = (float(j),), ()
             b0 = self._base_table[:6, 2 * j]
         else:
             B = self._base_samples(t)
-            extra = ((), ca.DM(B.ravel(order="F")), ca.DM(self._targets(t).ravel(order="F")))
+            knot = ()
+            given = (ca.DM(B.ravel(order="F")), ca.DM(self._targets(t).ravel(order="F")))
             b0 = B[:6, 0]
         if base_now is None or s.base_prediction == "plan":
             e = np.zeros(2 * N_BASE)
         else:
             e = base_now[:6] - b0
-        return extra, e, b0[:3] + self._deviation[:3, 0, :] @ e
+        return knot, given, e, b0[:3] + self._deviation[:3, 0, :] @ e
 
     def _targets(self, t: float) -> NDArray[np.float64]:
         j = self._grid_index(t)
@@ -1103,11 +1104,12 @@ class ArmMpc:
             base_now = _check_vector("base state", base_now, 2 * N_BASE)
         if not math.isfinite(t):
             raise MpcError(f"mpc: time must be finite, got {t!r}")
-        extra, e, pose = self._step_inputs(t, base_now)
+        knot, given, e, pose = self._step_inputs(t, base_now)
         if self._tau_last is None:  # the first step: as if the arm had been holding still
             self._tau_last = self._hold(q_arm, pose)
         x0 = np.concatenate([q_arm, v_arm, self._tau_last])[:self._nx]
-        w = (np.concatenate([x0, self._tau_last, e, extra[0]]), *extra[1:])
+        # the wrapped solve's inputs before the warm start (_solve): tabled (a,), else (a, B, P)
+        w = (np.concatenate([x0, self._tau_last, e, knot]), *given)
         m, z0 = self._warm_start(t, x0)
         lam = self._lam_g if self._lam_g is not None else self._no_lam
         # the RTI's QP, linearised at a guess, may have no feasible point when the joint
@@ -1229,23 +1231,23 @@ class ArmMpc:
         step). Returns the last iterate's (z, lam_g, plan, head, stats), the stats saying
         whether it converged (``success``) and in how many iterations."""
         s, n = self.settings, self.n
-        z, lam_g, plan, head = z0, lam, None, None
+        z, lam_g, plan, head = z0, lam, None, []
         status, solved, last = "", False, 0.0
         kinds = [k for k in qps if k != "qp-relaxed"]
         for it in range(1, s.sqp_max_iter + 1):
             for kind in kinds:
                 solve = self._solve(m if it == 1 else 0, kind, len(w) == 1)
                 out = solve.call([*w, z, lam_g])
+                head = out[3].nonzeros()
                 st = solve.stats()
-                solved = bool(st.get("success", False)) and \
-                    math.isfinite(out[3].nonzeros()[n])
+                solved = bool(st.get("success", False)) and math.isfinite(head[n])
                 if solved:
                     break
                 status = f"the QP of iteration {it} failed ({st.get('return_status', '')})"
             if not solved:
-                return out[0], out[1], out[2], out[3].nonzeros(), \
+                return out[0], out[1], out[2], head, \
                     {"success": False, "return_status": status, "iter_count": it}
-            z, lam_g, plan, head = out[0], out[1], out[2], out[3].nonzeros()
+            z, lam_g, plan = out[0], out[1], out[2]
             step = head[n + 4]
             r = step / last if last > 0.0 else 1.0  # no contraction seen at the first step
             if step <= s.tol or (r < 1.0 and r / (1.0 - r) * step <= s.tol):
