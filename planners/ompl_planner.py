@@ -23,12 +23,16 @@ OMPL stays in this module, behind small adapter classes that turn OMPL states in
 the pure functions :func:`state_clearance` and :func:`evaluate_motion`. :func:`plan` returns a
 :class:`PlanResult` of numpy arrays.
 
-Determinism: OMPL's random generator can be seeded once per process, before any planner exists,
-and a second plan in the same process continues the stream. So by default (``isolate=True``)
-each plan runs in a fresh ``multiprocessing`` child started with the ``spawn`` method, which seeds
-OMPL first and sends back the result; the planner stops after a fixed number of iterations. The
-same settings and seed then give the same plan, however many plans a process makes. The region
-and the obstacles must therefore be picklable (module-level classes).
+Determinism: every new OMPL generator (a planner's, a sampler's) draws its seed from one
+process-wide seed generator, which ``RNG.setSeed`` re-seeds. Each plan re-seeds it with its own
+seed before it builds any OMPL object, under a lock, and the planner stops after a fixed number of
+iterations; so the same settings and seed give the same plan, however many plans this process
+made before, with any algorithm or seed (a test checks this against a fresh process). Plans run in
+the caller's process by default, with OMPL's own termination condition (iterations, and a CPU
+time limit as a safety net) as their limit: a top-level script, ``python -c``, standard input and
+a notebook can all plan. ``isolate=True`` (opt-in) runs each plan in a fresh ``spawn`` process
+instead, for callers that want OMPL's memory and crashes kept out of their own process; the region
+and the obstacles must then be picklable (module-level classes).
 
 Robustness: a search tree can miss a narrow passage in time (an obstacle that leaves a sliver of
 the region free for a second). When a tree has no exact solution after ``max_iterations``, or its
@@ -40,7 +44,6 @@ deterministic. RRT* stops optimising early once its best cost has gained less th
 
 from __future__ import annotations
 
-import atexit
 import itertools
 import math
 import multiprocessing
@@ -148,7 +151,7 @@ class PlannerSettings:
     settle: int | None = 150  # stop optimising once the best cost gained < 0.5 % in this many
     #                           iterations (iteration counts: deterministic); None: never
     simplify: bool = True  # shortcut the solution (deterministic, validity-preserving)
-    isolate: bool = True  # plan in a fresh spawned process (needed for repeatable seeds)
+    isolate: bool = False  # True: plan in a fresh spawned process (same plans; opt-in isolation)
 
     def __post_init__(self) -> None:
         if self.algorithm not in ALGORITHMS:
@@ -228,7 +231,7 @@ class PlanResult:
     iterations: int  # planner iterations run
     algorithm: str  # planner used
     seed: int  # seed given to OMPL
-    seeded: bool  # whether OMPL accepted the seed (always True with isolate)
+    seeded: bool  # whether OMPL's seed generator was re-seeded with `seed` (always True)
     trajectory: BaseTrajectory  # smooth trajectory through the waypoints
     trajectory_min_clearance: float  # [m] same as min_clearance, on the smooth trajectory
     trajectory_min_margin: float  # [m] same as min_margin, on the smooth trajectory
@@ -614,37 +617,31 @@ NARROW_SHARE = 0.02
 
 
 def _search(args: tuple) -> tuple:
-    """:func:`_plan_here` in a fresh planning process (or here, without isolation)."""
+    """:func:`_plan_here` in this process, or with ``isolate`` in a fresh spawned process."""
     settings = args[3]
     if not settings.isolate:
-        return _plan_here(*args)
-    pool = _take_process()
+        with _OMPL_LOCK:  # OMPL's seed generator is one per process: one plan at a time
+            return _plan_here(*args)
+    pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
+                               initializer=exit_with_parent, initargs=(os.getpid(),))
     try:
         return pool.submit(_plan_here, *args).result()
     except BrokenProcessPool as exc:
         raise PlanningError(
             f"the planning process died ({settings.algorithm}, seed {settings.seed}): "
-            f"{str(exc).rstrip('.')}; "
-            f"plans run in a spawned process, which imports the main module again: a script "
-            f"that plans must start under 'if __name__ == \"__main__\":'"
+            f"{str(exc).rstrip('.')}; with isolate=True a plan runs in a spawned process, which "
+            f"imports the main module again: plan under 'if __name__ == \"__main__\":', or "
+            f"plan in this process (isolate=False, the default)"
         ) from exc
     finally:
         # wait for the process to exit (it has no work left): an executor shut down without
         # waiting can leave its process blocked on its queue when the parent exits soon after,
-        # and multiprocessing then waits for that child for ever (seen in compare's workers)
+        # and multiprocessing then waits for that child for ever
         pool.shutdown(wait=True)
 
 
-# A planning process is used for one plan only (OMPL's generator can be seeded only before its
-# first use). To hide the start-up of a fresh process (Python, NumPy, OMPL: about 0.5 s), the
-# next one is started and warmed while the current plan runs.
-_SPARE: dict[str, ProcessPoolExecutor | None] = {"pool": None}
-_SPARE_LOCK = threading.Lock()
-
-
-def _warm_up() -> None:
-    """Import OMPL in a fresh planning process (no generator is created)."""
-    from ompl import base, geometric, util  # noqa: F401
+#: OMPL's seed generator is process-wide: a plan holds this lock from its seeding to its end
+_OMPL_LOCK = threading.Lock()
 
 
 def exit_with_parent(parent: int, period: float = 1.0) -> None:
@@ -656,9 +653,6 @@ def exit_with_parent(parent: int, period: float = 1.0) -> None:
     so it never sees the end of the pipe. A daemon thread checks the parent's pid every
     ``period`` seconds. The pid comes from the parent, so a parent killed before the child
     starts is seen too."""
-    import os
-    import threading
-    import time
 
     def watch() -> None:
         while os.getppid() == parent:
@@ -666,34 +660,6 @@ def exit_with_parent(parent: int, period: float = 1.0) -> None:
         os._exit(1)
 
     threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
-
-
-def _new_process() -> ProcessPoolExecutor:
-    pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
-                               initializer=exit_with_parent, initargs=(os.getpid(),))
-    pool.submit(_warm_up)
-    return pool
-
-
-def _take_process() -> ProcessPoolExecutor:
-    """A fresh (warm if possible) planning process; a new spare starts warming at once.
-    Thread-safe: each caller gets a process of its own."""
-    with _SPARE_LOCK:
-        pool = _SPARE["pool"] or _new_process()
-        _SPARE["pool"] = _new_process()
-    return pool
-
-
-@atexit.register
-def close_spare_process() -> None:
-    """Shut the warm spare planning process down; the next plan starts a fresh one.
-
-    A process that plans and must then exit, such as a worker of a process pool, calls this
-    first: multiprocessing joins a process's children before the process exits, and the spare
-    would wait for work for ever."""
-    pool, _SPARE["pool"] = _SPARE["pool"], None
-    if pool is not None:  # waits for the warm-up (about 0.5 s): see _search
-        pool.shutdown(wait=True, cancel_futures=True)
 
 
 def _check_region(region: Region) -> None:
@@ -710,10 +676,6 @@ def _check_region(region: Region) -> None:
         raise InvalidParameterError(f"region.time_span must have t0 < t1, got {region.time_span!r}")
 
 
-#: Whether this process has already created OMPL planners (then OMPL's seed is fixed).
-_PROCESS_STATE = {"ompl_used": False}
-
-
 def _ompl_seed(seed: int) -> int:
     # OMPL ignores a seed of 0 and keeps 32 bits: map every seed >= 0 to [1, 2^32 - 1]
     return seed % (2**32 - 1) + 1
@@ -726,21 +688,22 @@ def _plan_here(
     settings: PlannerSettings,
     skip: int = 0,
 ) -> tuple:
-    """Search in this process (seeding OMPL works only if no planner was made here before):
-    the raw waypoint path, OMPL's status, iterations, solve time, whether the seed took, the
+    """Search in this process, OMPL re-seeded first (the caller holds ``_OMPL_LOCK``): the raw
+    waypoint path, OMPL's status, iterations, solve time, whether the seed took, the
     dense re-check and the attempt it came from. A searched path that fails the re-check counts
     as a failed attempt; so do the first ``skip`` attempts (their paths could not be smoothed)."""
     from ompl import util as ou
 
     ou.setLogLevel(ou.LOG_WARN)
-    wanted = _ompl_seed(settings.seed)
-    # OMPL accepts a seed only before its first generator exists; a later plan in the same
-    # process continues the stream even if the seed value reads the same
-    seeded = not _PROCESS_STATE["ompl_used"]
-    if seeded:
-        ou.RNG.setSeed(wanted)
-        seeded = ou.RNG.getSeed() == wanted
-    _PROCESS_STATE["ompl_used"] = True
+    # re-seed the process-wide seed generator that every new OMPL generator draws from; OMPL
+    # logs an error when generators already exist (they do after a first plan), but the new
+    # seed takes all the same: the plans of this process repeat (tests/planners)
+    ou.setLogLevel(ou.LOG_NONE)
+    try:
+        ou.RNG.setSeed(_ompl_seed(settings.seed))
+    finally:
+        ou.setLogLevel(ou.LOG_WARN)
+    seeded = True
     t0, t1 = (float(v) for v in region.time_span)
     x0, z0 = start
     if not region.contains(t0, x0, z0):

@@ -134,8 +134,14 @@ def test_bad_backends_and_addresses_are_refused_before_any_cell():
         run_study(_probe(half), backend="dask")
     with pytest.raises(StudyError, match="needs --backend ray"):
         run_study(_probe(half), address="127.0.0.1:6379")
-    with pytest.raises(StudyError, match="HOST:PORT"):
-        run_study(_probe(half), backend="ray", address="nowhere")
+    import importlib.util
+
+    if importlib.util.find_spec("ray") is None:  # the default install: the extra comes first
+        with pytest.raises(StudyError, match="needs the extra ray"):
+            run_study(_probe(half), backend="ray", address="nowhere")
+    else:
+        with pytest.raises(StudyError, match="HOST:PORT"):
+            run_study(_probe(half), backend="ray", address="nowhere")
 
 
 def test_a_local_study_is_bitwise_the_same_with_one_or_two_workers(local_table):
@@ -376,21 +382,25 @@ def _alive(pid: int) -> bool:
         return False
 
 
-def test_a_killed_worker_leaves_no_planning_process_behind():
-    """A process that holds OMPL planning processes (one taken, one spare) is SIGKILLed, as a
-    study worker may be: its planning processes end within seconds instead of waiting for
-    work for ever."""
+def test_a_killed_parent_leaves_no_isolated_planning_process_behind():
+    """A process that holds an isolated planning process (``isolate=True``, or a local study's
+    worker, both started with :func:`exit_with_parent`) is SIGKILLed: the child ends within
+    seconds instead of waiting for work for ever."""
     code = ("import multiprocessing as mp, os, time\n"
-            "from planners.ompl_planner import _take_process\n"
+            "from concurrent.futures import ProcessPoolExecutor\n"
+            "from planners.ompl_planner import exit_with_parent\n"
             "if __name__ == '__main__':\n"
-            "    _take_process().submit(os.getpid).result()\n"
+            "    pool = ProcessPoolExecutor(1, mp_context=mp.get_context('spawn'),\n"
+            "                               initializer=exit_with_parent,\n"
+            "                               initargs=(os.getpid(),))\n"
+            "    pool.submit(os.getpid).result()\n"
             "    kids = [c.pid for c in mp.active_children()]\n"
             "    print(' '.join(map(str, kids)), flush=True)\n"
             "    time.sleep(120)\n")
     child = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
     try:
         kids = [int(p) for p in child.stdout.readline().split()]
-        assert len(kids) >= 2 and all(_alive(k) for k in kids)
+        assert len(kids) >= 1 and all(_alive(k) for k in kids)
     finally:
         child.kill()
         child.wait()

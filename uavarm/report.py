@@ -51,6 +51,9 @@ class ReportOptions:
     # 50-58 s with 2 spawned processes, each loading them and building its own MDPs)
     workers: int = 1
     videos: bool = True  # the three videos (about a quarter of the report's time)
+    # draw the first two videos in a second (spawned) process while the third is drawn here;
+    # False draws all three here, so that a script calling write_report starts no process
+    video_process: bool = False
 
     @property
     def sweep_seeds(self) -> int:
@@ -582,8 +585,9 @@ def _write_video_runs(w: _Writer, runs: dict[str, tuple[Any, dict]]) -> None:
 
 
 def _start_videos(w: _Writer, ctx: dict, opts: ReportOptions) -> None:
-    """After the comparison: write its runs and start drawing the first two videos in a second
-    process (the report's own runs on one core; the drawing takes the other)."""
+    """After the comparison: write its runs and, with ``video_process``, start drawing the first
+    two videos in a second process (the report's own runs on one core; the drawing takes the
+    other)."""
     if not opts.videos:
         return
     import multiprocessing
@@ -593,6 +597,8 @@ def _start_videos(w: _Writer, ctx: dict, opts: ReportOptions) -> None:
     _write_video_runs(w, {f"run_{n}_free": (sims[(n, "free")], {"controller": n,
                                                                 "condition": "free"})
                           for n in ("rl", "mpc", "baseline")})
+    if not opts.video_process:
+        return
     pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
     ctx["video_pool"] = pool
     jobs = [(name, stems, titles) for name, stems, titles, _, _ in _video_specs(0.0)[:2]]
@@ -621,7 +627,11 @@ def _stage_videos(w: _Writer, ctx: dict, opts: ReportOptions) -> None:
     info = animate([load_run(w.folder / f"{s}.csv") for s in stems], w.folder / f"{name}.mp4",
                    fps=VIDEO_FPS, width=width, height=height, titles=titles, scene=scene)
     done = {name: (info, time.perf_counter() - began)}
-    done.update(ctx["video_future"].result())
+    if "video_future" in ctx:
+        done.update(ctx["video_future"].result())
+    else:
+        jobs = [(name, stems, titles) for name, stems, titles, _, _ in _video_specs(0.0)[:2]]
+        done.update(_render_videos(str(w.folder), jobs))
     w.text("## 6. Videos\n\nEach frame is drawn to scale in the world frame from the run's "
            "recorded states: the body and rotor arms, the rotor thrusts as arrows "
            "(0.02 m per N), the arm's links and joints, the EE (violet) with its target (green "

@@ -105,6 +105,22 @@ def test_same_seed_gives_identical_waypoints_twice_in_one_process(result):
     assert again.cost == result.cost and again.seeded and result.seeded
 
 
+def test_a_plan_in_a_used_process_equals_a_fresh_process_plan(result):
+    """Plans run in the caller's process: after plans of other seeds and another algorithm in
+    this process, the same settings give the very plan that a fresh spawned process gives."""
+    plan(REGION, START, OBSTACLES, PlannerSettings(**{**SETTINGS.__dict__, "seed": 11}))
+    plan(REGION, START, OBSTACLES, PlannerSettings(**{**SETTINGS.__dict__,
+                                                      "algorithm": "BITstar", "seed": 5}))
+    here = plan(REGION, START, OBSTACLES, SETTINGS)
+    fresh = plan(REGION, START, OBSTACLES, PlannerSettings(**{**SETTINGS.__dict__,
+                                                              "isolate": True}))
+    for got in (here, result):
+        np.testing.assert_array_equal(got.t, fresh.t)
+        np.testing.assert_array_equal(got.x, fresh.x)
+        np.testing.assert_array_equal(got.z, fresh.z)
+        assert got.cost == fresh.cost and got.iterations == fresh.iterations
+
+
 def test_another_seed_gives_another_plan(result):
     other = plan(REGION, START, OBSTACLES, PlannerSettings(**{**SETTINGS.__dict__, "seed": 11}))
     assert other.x.shape != result.x.shape or not np.array_equal(other.x, result.x)
@@ -284,7 +300,7 @@ def test_a_path_that_cannot_be_smoothed_gives_way_to_the_next_attempt(monkeypatc
         return real(*args)
 
     monkeypatch.setattr(op, "_smooth", first_fails)
-    settings = PlannerSettings(**{**SETTINGS.__dict__, "isolate": False})
+    settings = SETTINGS  # in this process (the default), so that the patch applies
     res = plan(REGION, START, OBSTACLES, settings)
     assert len(calls) == 2 and res.status == "Exact solution"
     calls.clear()

@@ -163,19 +163,12 @@ def to_json(data: Any) -> str:
 
 
 def execute(fn: Callable, args: tuple) -> tuple[str, Any]:
-    """Run one cell: ``("ok", result or CellOutput)`` or ``("error", "Type: message")``.
-
-    The OMPL planning process a cell leaves warm is shut down after it, so no state outlives the
-    cell in the worker and the worker can exit."""
+    """Run one cell: ``("ok", result or CellOutput)`` or ``("error", "Type: message")``."""
     try:
         return "ok", fn(*args)
     except Exception as exc:  # a cell's failure is reported with its inputs; the study goes on
         text = "; ".join(s.strip() for s in str(exc).splitlines() if s.strip())
         return "error", f"{type(exc).__name__}: {text}" if text else type(exc).__name__
-    finally:
-        from planners.ompl_planner import close_spare_process
-
-        close_spare_process()
 
 
 def _worker_init(parent: int) -> None:
