@@ -1,8 +1,15 @@
-"""Shared fixtures: the shipped URDF variants, loaded once per test session."""
+"""Shared fixtures: the shipped URDF variants, loaded once per test session; and the record of
+the tests skipped for want of an optional extra.
+
+A test that needs an extra skips with a reason that names it (``uv sync --extra NAME``). With
+``UAVARM_EXTRA_SKIPS=FILE`` a run writes the node ids of those skips to FILE, one a line (what
+``.ci/run`` runs again once the extras are installed); with ``UAVARM_REQUIRE_EXTRAS=1`` any such
+skip fails the run, so that the run with the extras cannot skip them silently."""
 
 from __future__ import annotations
 
 import os
+import re
 from pathlib import Path
 
 import numpy as np
@@ -73,3 +80,37 @@ def random_state(robot: AerialManipulator, rng: np.random.Generator):
 # disk); the suite runs it on CasADi's virtual machine instead, and one test in test_mpc.py
 # checks the compiled solver against it.
 os.environ.setdefault("UAVARM_MPC_CODEGEN", "off")
+
+
+# ------------------------------------------------------------ skips for want of an extra
+_EXTRA = re.compile(r"--extra (\w+)")
+_EXTRA_SKIPS: dict[str, str] = {}
+
+
+def _note_extra_skip(report) -> None:
+    if not report.skipped or not isinstance(report.longrepr, tuple):
+        return
+    match = _EXTRA.search(str(report.longrepr[2]))
+    if match:
+        _EXTRA_SKIPS.setdefault(report.nodeid, match.group(1))
+
+
+def pytest_collectreport(report) -> None:
+    _note_extra_skip(report)  # a module skipped whole (importorskip at its top)
+
+
+def pytest_runtest_logreport(report) -> None:
+    _note_extra_skip(report)
+
+
+def pytest_sessionfinish(session, exitstatus) -> None:
+    out = os.environ.get("UAVARM_EXTRA_SKIPS")
+    if out:
+        Path(out).write_text("".join(f"{n}\n" for n in _EXTRA_SKIPS), encoding="utf-8")
+    if _EXTRA_SKIPS:
+        extras = sorted(set(_EXTRA_SKIPS.values()))
+        print(f"\n{len(_EXTRA_SKIPS)} test(s) or module(s) skipped for want of the extra(s) "
+              f"{', '.join(extras)}: uv sync --extra {' --extra '.join(extras)}")
+        if os.environ.get("UAVARM_REQUIRE_EXTRAS") == "1":
+            print("UAVARM_REQUIRE_EXTRAS=1: these skips fail the run")
+            session.exitstatus = 1

@@ -36,6 +36,7 @@ def _plant_seed(seed: int) -> int:
 
 # the torque actions are in N m within the URDF's effort limits, as the issue asks, not the
 # [-1, 1] box the checker recommends for agents
+@pytest.mark.smoke
 @pytest.mark.filterwarnings("ignore:.*symmetric and normalized space")
 def test_gymnasium_checker_passes_for_both_action_spaces():
     for action in ("discrete", "box"):

@@ -496,6 +496,7 @@ start = [0.6, 1.9]
 """
 
 
+@pytest.mark.smoke
 @pytest.mark.parametrize("extra", [["--base-mode", "prescribed"], [], ["--estimate"]])
 def test_track_cli_runs_the_mpc(tmp_path, capsys, monkeypatch, extra):
     monkeypatch.setenv("UAVARM_MPC_CODEGEN", "off")

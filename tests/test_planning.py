@@ -67,6 +67,7 @@ def test_the_stored_default_plan_is_the_current_one(default_plan, stored_plan):
                                    rtol=0, atol=1e-9, err_msg=c)
 
 
+@pytest.mark.smoke
 def test_cli_plan_writes_files_that_read_back(tmp_path, capsys):
     out = tmp_path / "plan"
     assert main(["plan", "--out", str(out), "--json", "--quiet"]) == 0

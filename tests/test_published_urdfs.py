@@ -70,6 +70,7 @@ def oracle(tree: UrdfTree, body: str, angles: dict[str, float]):
     return M, g
 
 
+@pytest.mark.smoke
 @pytest.mark.parametrize("path, lock", [(BORINOT, {}), (HEXTILT, WRIST)],
                          ids=["borinot_2", "hextilt_5_wrist_locked"])
 def test_published_arm_dynamics_match_an_independent_computation(path, lock):

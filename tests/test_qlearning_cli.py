@@ -47,6 +47,7 @@ def run(capsys, *argv):
     return code, out, err
 
 
+@pytest.mark.smoke
 def test_train_writes_outputs_and_json(task, capsys):
     sc, csv, tmp = task
     code, out, _ = run(capsys, "train", sc, "--base", csv, "--out", str(tmp / "o"), "--json",

@@ -167,6 +167,7 @@ def test_a_missing_encoder_is_one_line_and_no_file(short_run, tmp_path, capsys, 
     assert list(tmp_path.iterdir()) == []
 
 
+@pytest.mark.smoke
 def test_track_out_writes_the_run(tmp_path, capsys):
     out = tmp_path / "trk"
     code = main(["track", "--controller", "baseline", "--base-trajectory",

@@ -1,5 +1,5 @@
 """Library calls start no process behind the caller's back: the Gymnasium environment, a plan,
-a training and closed-loop runs work from a top-level script (no ``__main__`` guard), from
+a training and closed-loop runs (the table, the MPC, the baseline) work from a top-level script (no ``__main__`` guard), from
 ``python -c``, from standard input and in an IPython shell (what a notebook kernel runs).
 
 A planning process spawned behind the caller would import the caller's main module again and
@@ -37,10 +37,12 @@ scenario = load_scenario("default")
 sp = plan_scenario(scenario)
 rl = track_scenario(scenario, sp.trajectory, controller="rl", episodes=200)
 mpc = track_scenario(scenario, sp.trajectory, controller="mpc")
+baseline = track_scenario(scenario, sp.trajectory, controller="baseline")
 print("FIGURES " + json.dumps({
     "obs": [round(float(v), 9) for v in obs], "plan_cost": round(float(sp.result.cost), 9),
     "rl_rmse_m": round(float(rl.sim.figures()["rmse_m"]), 9),
     "mpc_rmse_m": round(float(mpc.sim.figures()["rmse_m"]), 9),
+    "baseline_rmse_m": round(float(baseline.sim.figures()["rmse_m"]), 9),
     "children": len(multiprocessing.active_children())}))
 """
 

@@ -161,7 +161,7 @@ def test_ray_without_the_extra_is_one_line(monkeypatch, capsys):
 
 
 def test_an_unreachable_address_is_one_line_within_seconds(capsys):
-    pytest.importorskip("ray")
+    pytest.importorskip("ray", reason="the extra ray (uv sync --extra ray)")
     began = time.perf_counter()
     # TEST-NET-1 (RFC 5737): routed nowhere, so the connection times out rather than refuses
     assert main(["sweep", "--base", str(PLAN), "--backend", "ray", "--address",

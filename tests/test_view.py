@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-pytest.importorskip("meshcat", reason="the viewer's extra is not installed: uv sync --extra view")
+pytest.importorskip("meshcat", reason="the viewer's extra view: uv sync --extra view")
 
 from test_docs_site import DevTools, _chromium  # noqa: E402
 
