@@ -41,7 +41,7 @@ def bare_physics(robot, steps: int, h: float) -> float:
 
 
 def planned_base(scenario, robot) -> BaseTrajectory:
-    """The default scenario's planned base trajectory (OMPL in a spawned process, ~2 s)."""
+    """The default scenario's planned base trajectory (OMPL in this process, about 1.5 s)."""
     from uavarm.planning import plan_scenario
 
     return plan_scenario(scenario, robot).trajectory

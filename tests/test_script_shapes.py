@@ -1,6 +1,7 @@
 """Library calls start no process behind the caller's back: the Gymnasium environment, a plan,
-a training and closed-loop runs (the table, the MPC, the baseline) work from a top-level script (no ``__main__`` guard), from
-``python -c``, from standard input and in an IPython shell (what a notebook kernel runs).
+a training and closed-loop runs (the table, the MPC, the baseline) work from a top-level script
+(no ``__main__`` guard), from ``python -c``, from standard input and in an IPython shell (what a
+notebook kernel runs).
 
 A planning process spawned behind the caller would import the caller's main module again and
 die on such scripts; so each shape runs as a subprocess and must print the same figures."""

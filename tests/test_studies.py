@@ -215,7 +215,9 @@ def test_an_interrupted_sweep_resumes_to_the_table_of_an_uninterrupted_one(tmp_p
     resumed = json.loads(done.stdout)["rows"]
     for r in resumed:
         r.pop("train_seconds_mean")
-    assert resumed == local_table
+    from uavarm.artifacts import dumps
+
+    assert resumed == json.loads(dumps({"rows": local_table}))["rows"]  # as JSON prints it
     assert len(list((out / "cells").glob("*.json"))) == CELLS
     assert json.loads((out / "table.json").read_text())["rows"][0]["cell"] == "baseline"
 

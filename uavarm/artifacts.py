@@ -156,27 +156,36 @@ def staged_dir(out: str | os.PathLike[str], owns: tuple[str, ...] = ()) -> Itera
         raise
 
 
-def plain(value: Any, *, nonfinite_as_null: bool = True) -> Any:
+#: [-] significant digits of every float in a JSON or CSV output (``%.9g``): the last bits of a
+#: result, which another CPU or C library may compute otherwise, do not show in a tracked file
+SIGNIFICANT_DIGITS = 9
+
+
+def plain(value: Any, *, nonfinite_as_null: bool = True, digits: int | None = None) -> Any:
     """JSON-ready: numpy scalars and arrays to Python, tuples to lists; inf and nan to null
     (JSON has no such numbers; every key that may hold one says in its docs what null means
     there), or kept as they are with ``nonfinite_as_null=False`` (a study's cell files, which
-    Python reads back exactly)."""
+    Python reads back exactly); floats rounded to ``digits`` significant digits (None: exact)."""
     if isinstance(value, dict):
-        return {k: plain(v, nonfinite_as_null=nonfinite_as_null) for k, v in value.items()}
+        return {k: plain(v, nonfinite_as_null=nonfinite_as_null, digits=digits)
+                for k, v in value.items()}
     if isinstance(value, list | tuple):
-        return [plain(v, nonfinite_as_null=nonfinite_as_null) for v in value]
+        return [plain(v, nonfinite_as_null=nonfinite_as_null, digits=digits) for v in value]
     if isinstance(value, np.ndarray):
-        return plain(value.tolist(), nonfinite_as_null=nonfinite_as_null)
+        return plain(value.tolist(), nonfinite_as_null=nonfinite_as_null, digits=digits)
     if isinstance(value, np.generic):
         value = value.item()
-    if nonfinite_as_null and isinstance(value, float) and not math.isfinite(value):
-        return None
+    if isinstance(value, float) and not math.isfinite(value):
+        return None if nonfinite_as_null else value
+    if digits is not None and isinstance(value, float):
+        return float(f"{value:.{digits}g}")
     return value
 
 
 def dumps(data: dict[str, Any]) -> str:
-    """JSON text of ``data`` (numpy values converted; inf and nan as null)."""
-    return json.dumps(plain(data), indent=2)
+    """JSON text of ``data`` (numpy values converted; inf and nan as null; floats to
+    :data:`SIGNIFICANT_DIGITS` significant digits, as in the CSV outputs)."""
+    return json.dumps(plain(data, digits=SIGNIFICANT_DIGITS), indent=2)
 
 
 def plan_figures(sp, planning_seconds: float) -> dict[str, Any]:

@@ -188,7 +188,7 @@ def cmd_report(args: argparse.Namespace) -> int:
     # the command is its own process: two of the videos are drawn in a second one
     result = write_report(scenario, out, ReportOptions(full=args.full, quick=args.quick,
                                                        videos=not args.no_videos,
-                                                       video_process=True),
+                                                       processes=True),
                           say=lambda line: _say(args, line))
     if args.json:
         from uavarm.artifacts import dumps
@@ -1024,13 +1024,13 @@ def build_parser() -> argparse.ArgumentParser:
                     "instability study, and videos of the runs; writes index.md, PNG figures, "
                     "MP4 videos, the CSV data of every figure and run, metrics.json (results "
                     "only) and timings.json (this run's timings, not tracked by git) (default "
-                    "folder docs/reports/<scenario>/ under the current directory, replaced only when the report is done). "
-                    "Exits 1 when a stage failed (the report names it).")
+                    "folder docs/reports/<scenario>/ under the current directory, replaced only "
+                    "when the report is done). Exits 1 when a stage failed (the report names it).")
     r.add_argument("scenario", nargs="?", default=None,
                    help="scenario file or embedded name (default: default)")
-    r.add_argument("--out", help="output folder (default: docs/reports/<scenario> under the current "
-                                 "directory); an existing "
-                                 "one is replaced only if uavarm wrote it")
+    r.add_argument("--out", help="output folder (default: docs/reports/<scenario> under the "
+                                 "current directory); an existing one is replaced only if "
+                                 "uavarm wrote it")
     r.add_argument("--full", action="store_true", help="the complete Table I (5 seeds per cell)")
     r.add_argument("--quick", action="store_true",
                    help="shortened runs that show the report's form (tests), not its figures")

@@ -688,7 +688,7 @@ def merge_seeds(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return list(merged.values())
 
 
-def run_comparison(tasks: list[tuple[Scenario, Path]], *, seeds: int = 1, workers: int = 2,
+def run_comparison(tasks: list[tuple[Scenario, Path]], *, seeds: int = 1, workers: int = 1,
                    episodes: int | None = None, duration: float | None = None,
                    say=lambda line: None, agents: str | os.PathLike | None = None,
                    replan: bool = False, out: Path | None = None, backend: str = "local",

@@ -31,6 +31,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from uavarm import portable
+
 REWARD_MAX = 10.0  # [-] the largest per-step reward (the paper's "of at most 10")
 REWARD_SHAPES = ("exponential", "gaussian", "linear")
 
@@ -99,9 +101,9 @@ def step_reward(distance: ArrayLike, shape: str = "exponential",
     if np.any(d < 0.0):
         raise ValueError("distances must be >= 0 m")
     if shape == "exponential":
-        return REWARD_MAX * np.exp(-d / scale)
+        return REWARD_MAX * portable.exp(-d / scale)
     if shape == "gaussian":
-        return REWARD_MAX * np.exp(-0.5 * (d / scale) ** 2)
+        return REWARD_MAX * portable.exp(-0.5 * (d / scale) ** 2)
     return REWARD_MAX * np.maximum(0.0, 1.0 - d / scale)
 
 

@@ -51,9 +51,10 @@ class ReportOptions:
     # 50-58 s with 2 spawned processes, each loading them and building its own MDPs)
     workers: int = 1
     videos: bool = True  # the three videos (about a quarter of the report's time)
-    # draw the first two videos in a second (spawned) process while the third is drawn here;
-    # False draws all three here, so that a script calling write_report starts no process
-    video_process: bool = False
+    # processes of the report's own: the first two videos drawn in a second (spawned) process
+    # while the third is drawn here, and the family's cells on two; False (a library call)
+    # starts none, so that a script calling write_report needs no __main__ guard
+    processes: bool = False
 
     @property
     def sweep_seeds(self) -> int:
@@ -585,7 +586,7 @@ def _write_video_runs(w: _Writer, runs: dict[str, tuple[Any, dict]]) -> None:
 
 
 def _start_videos(w: _Writer, ctx: dict, opts: ReportOptions) -> None:
-    """After the comparison: write its runs and, with ``video_process``, start drawing the first
+    """After the comparison: write its runs and, with ``processes``, start drawing the first
     two videos in a second process (the report's own runs on one core; the drawing takes the
     other)."""
     if not opts.videos:
@@ -597,7 +598,7 @@ def _start_videos(w: _Writer, ctx: dict, opts: ReportOptions) -> None:
     _write_video_runs(w, {f"run_{n}_free": (sims[(n, "free")], {"controller": n,
                                                                 "condition": "free"})
                           for n in ("rl", "mpc", "baseline")})
-    if not opts.video_process:
+    if not opts.processes:
         return
     pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
     ctx["video_pool"] = pool
@@ -664,7 +665,7 @@ def _stage_family(w: _Writer, ctx: dict, opts: ReportOptions) -> None:
     sc = w.scenario
     cells = [CompareCell(sc, m.name, sc.seed, opts.episodes, opts.duration,
                          urdf_text=m.urdf_text, conditions=spec.conditions) for m in members]
-    results = run_compare_cells(cells, kind="family", workers=2)
+    results = run_compare_cells(cells, kind="family", workers=2 if opts.processes else 1)
     rows = family_table(spec, members, results)
     ctx["metrics"]["family"] = {"family": spec.name, "grid": [[k, list(v)] for k, v in spec.grid],
                                 "conditions": list(spec.conditions), "rows": rows}
@@ -745,8 +746,10 @@ def write_report(scenario: Scenario, out: str | os.PathLike[str],
             say(f"[{k}/{len(stages)}] {name}: {'failed' if name in result.failed else 'done'} "
                 f"in {result.stage_seconds[name]:.1f} s")
         result.seconds = time.perf_counter() - began
+        # what was run, not how: where the videos were drawn leaves the results as they are
+        options = {k: v for k, v in opts.__dict__.items() if k != "processes"}
         result.metrics = {"scenario": scenario.name, "robot": scenario.robot,
-                          "seed": scenario.seed, "options": opts.__dict__,
+                          "seed": scenario.seed, "options": options,
                           "seconds": result.seconds, "stage_seconds": result.stage_seconds,
                           "failed": result.failed, **ctx["metrics"]}
         kept, timings = split_timings(result.metrics)

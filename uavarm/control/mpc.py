@@ -181,6 +181,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from planners.trajectory import BaseTrajectory
+from uavarm import portable
 from uavarm.control.symbolic import PlanarArmModel, SymbolicDynamics
 from uavarm.control.thrust import BaseGains
 from uavarm.errors import UavarmError
@@ -848,7 +849,7 @@ class ArmMpc:
         # response to each unit deviation, column by column (predicted_base)
         w = 2.0 * math.pi * np.array([s.base_position_hz, s.base_position_hz, s.base_pitch_hz])
         tt = 0.5 * s.dt * np.arange(2 * s.horizon + 1)
-        ex = np.exp(-np.outer(w, tt))
+        ex = portable.exp(-np.outer(w, tt))  # the same bits on every CPU
         cols = []
         for e0, de0 in zip(np.vstack([np.eye(3), np.zeros((3, 3))]),
                            np.vstack([np.zeros((3, 3)), np.eye(3)]), strict=True):

@@ -402,7 +402,7 @@ def _run_ray(cells: list[Cell], workers: int, address: str | None, on_done: Call
 # ---------------------------------------------------------------- the runner
 
 
-def run_study(study: Study, *, backend: str = "local", workers: int = 2,
+def run_study(study: Study, *, backend: str = "local", workers: int = 1,
               address: str | None = None, out: str | os.PathLike[str] | None = None,
               resume: bool = False, progress: bool = False,
               say: Callable[[str], Any] = lambda line: None) -> StudyResult:

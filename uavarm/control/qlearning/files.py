@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from uavarm._io import atomic_open, write_text_atomic
+from uavarm.artifacts import dumps
 from uavarm.control.qlearning.learn import LearningCurve, LearnSettings, TrainState
 from uavarm.errors import CheckpointError, LearningError
 
@@ -143,5 +144,5 @@ def write_outputs(out_dir: str | os.PathLike[str], report) -> dict[str, Path]:
              "figures": out / "figures.json"}
     save_qtable(paths["qtable"], report)
     write_text_atomic(paths["rollout"], rollout_csv(report))
-    write_text_atomic(paths["figures"], json.dumps(report.figures(), indent=2) + "\n")
+    write_text_atomic(paths["figures"], dumps(report.figures()) + "\n")
     return paths

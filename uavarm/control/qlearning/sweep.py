@@ -262,7 +262,7 @@ def mode_settings(scenario: Scenario, mode: str, episodes: int | None = None,
     return kw
 
 
-def run_sweep(scenario: Scenario, base: BaseTrajectory, *, seeds: int = 5, workers: int = 2,
+def run_sweep(scenario: Scenario, base: BaseTrajectory, *, seeds: int = 5, workers: int = 1,
               episodes: int | None = None, modes: tuple[str, ...] = MODES,
               initial_q: str | None = None, eval_every: int | None = None,
               progress: bool = False, backend: str = "local", address: str | None = None,
