@@ -38,18 +38,18 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from planners.ompl_planner import (
+from planners.ttc import min_ttc
+from planners.validity import (
     Obstacle,
     PlannerSettings,
     Region,
-    _course_changes,
-    _max_obstacle_speed,
     anchored,
+    course_changes,
     evaluate_motion,
     evaluate_path,
+    max_obstacle_speed,
     state_clearance,
 )
-from planners.ttc import min_ttc
 
 __all__ = ["Certificate", "certify", "find_blocking", "find_witness", "narrowest_instant"]
 
@@ -252,8 +252,8 @@ def find_witness(
     gu, gw = np.meshgrid(np.arange(umin, umax + cell, cell), np.arange(wmin, wmax + cell, cell),
                          indexing="ij")
     grid = np.column_stack([gu.ravel(), gw.ravel()])
-    speed = _max_obstacle_speed(obstacles)
-    changes = _course_changes(obstacles)
+    speed = max_obstacle_speed(obstacles)
+    changes = course_changes(obstacles)
     reach = [(np.asarray(start, dtype=float).reshape(1, 2), np.array([-1]))]
     for k in range(n):
         ta, tb = float(times[k]), float(times[k + 1])
