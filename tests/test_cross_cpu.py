@@ -70,3 +70,15 @@ def test_the_report_is_byte_identical_on_other_instruction_sets(tmp_path):
     assert {"metrics.json", "index.md", "instability.csv", "instability.png"} <= set(names)
     differ = [n for n in names if (a / n).read_bytes() != (b / n).read_bytes()]
     assert not differ, f"differ with {other}: {differ}"
+
+
+def test_the_tracked_report_names_no_path_of_this_checkout():
+    """A clone elsewhere writes the same files: an embedded scenario is named, not located."""
+    folder = ROOT / "docs" / "reports" / "default"
+    texts = {p.name: p.read_text(encoding="utf-8") for p in folder.iterdir()
+             if p.suffix in (".json", ".md", ".csv") and p.name != "timings.json"}
+    assert "run_mpc_free.json" in texts
+    assert not [n for n, t in texts.items() if str(ROOT) in t]
+    meta = json.loads(texts["run_mpc_free.json"])
+    assert meta["scenario"] == "default" and meta["scenario_source"] is None
+    assert meta["base_dir"] is None

@@ -279,9 +279,14 @@ def run_table(sim) -> np.ndarray:
 def run_meta(scenario, sim, **extra: Any) -> dict[str, Any]:
     """What a run's JSON says besides its figures: where its scenario and robot are (so that
     ``uavarm animate`` can draw the obstacles and the region), the controllers and the events.
-    """
-    return {"scenario": scenario.name, "scenario_source": scenario.source,
-            "robot": scenario.robot, "base_dir": str(scenario.base_dir),
+
+    An embedded scenario is named, not located (``scenario_source`` and ``base_dir`` null): its
+    name finds it in any installation, and the JSON does not depend on where the checkout or the
+    package lies."""
+    embedded = getattr(scenario, "embedded", False)
+    return {"scenario": scenario.name,
+            "scenario_source": None if embedded else scenario.source,
+            "robot": scenario.robot, "base_dir": None if embedded else str(scenario.base_dir),
             "lock": [list(p) for p in scenario.lock],
             "completed": sim.completed, "figures": sim.figures(), **extra}
 

@@ -160,11 +160,7 @@ class _Writer:
 
 def _spec(scenario: Scenario) -> str:
     """How a command names this scenario: an embedded one by name, else by its file."""
-    from uavarm.scenario import embedded_scenarios
-
-    path = embedded_scenarios().get(scenario.name)
-    return scenario.name if path is not None and str(path) == scenario.source else \
-        scenario.source
+    return scenario.name if scenario.embedded else scenario.source
 
 
 def _table(header: list[str], rows: list[list[Any]]) -> str:

@@ -402,6 +402,13 @@ class Scenario:
     lock: tuple[tuple[str, float], ...] = ()  # (arm joint, angle [rad]) held fixed
     uav: UavSpec = field(default_factory=lambda: UavSpec())
 
+    @property
+    def embedded(self) -> bool:
+        """Whether this is the embedded scenario of its name, as shipped (its file is where the
+        package put it, so its name alone finds it again)."""
+        path = embedded_scenarios().get(self.name)
+        return path is not None and str(path) == self.source
+
     # ------------------------------------------------------------------ builders
     def load_robot(self):
         """The :class:`~uavarm.model.AerialManipulator` named by ``robot``, its ``lock``ed
