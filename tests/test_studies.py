@@ -29,6 +29,14 @@ ROOT = Path(__file__).resolve().parents[1]
 PLAN = ROOT / "tests" / "data" / "default_plan.csv"
 
 
+def _as_json(value):
+    """``value`` as a JSON output of the CLI or a study directory has it (9 significant
+    digits)."""
+    from uavarm.artifacts import dumps
+
+    return json.loads(dumps({"v": value}))["v"]
+
+
 def _rows(result) -> list[dict]:
     """Table I's rows without their wall times (the only figures a backend may change)."""
     rows = [dict(r) for r in result.as_dict()["rows"]]
@@ -215,9 +223,7 @@ def test_an_interrupted_sweep_resumes_to_the_table_of_an_uninterrupted_one(tmp_p
     resumed = json.loads(done.stdout)["rows"]
     for r in resumed:
         r.pop("train_seconds_mean")
-    from uavarm.artifacts import dumps
-
-    assert resumed == json.loads(dumps({"rows": local_table}))["rows"]  # as JSON prints it
+    assert resumed == _as_json(local_table)
     assert len(list((out / "cells").glob("*.json"))) == CELLS
     assert json.loads((out / "table.json").read_text())["rows"][0]["cell"] == "baseline"
 
@@ -325,7 +331,7 @@ def test_the_cli_joins_a_cluster_by_address_and_prints_the_local_table(ray_clust
     rows = json.loads(remote.stdout)["rows"]
     for r in rows:
         r.pop("train_seconds_mean")
-    assert rows == local_table
+    assert rows == _as_json(local_table)
 
 
 def test_a_family_member_equal_to_a_shipped_variant_gives_its_figures_on_ray(ray_cluster,
@@ -347,8 +353,8 @@ def test_a_family_member_equal_to_a_shipped_variant_gives_its_figures_on_ray(ray
     ours = {r["controller"]: r for r in fam["rows"]}
     for r in shipped["rows"]:
         if r["condition"] == "prescribed" and r["controller"] in ours:
-            assert ours[r["controller"]]["accuracy_pct"] == r["accuracy_pct"]
-            assert ours[r["controller"]]["rmse_m"] == r["rmse_m"]
+            assert ours[r["controller"]]["accuracy_pct"] == _as_json(r["accuracy_pct"])
+            assert ours[r["controller"]]["rmse_m"] == _as_json(r["rmse_m"])
     assert set(ours) == {"rl", "mpc", "baseline"}
     assert (out / "family.png").stat().st_size > 10_000
     assert (out / "urdf" / "one_mass_scale1.urdf").is_file()
