@@ -12,15 +12,9 @@ import numpy as np
 import pytest
 
 from planners.trajectory import BaseTrajectory
+from uavarm.agents.training import TrainingInterrupted, train_dqn
 from uavarm.cli import main
-from uavarm.control.dqn import (
-    SHIPPED_AGENTS,
-    DqnSettings,
-    TrainingInterrupted,
-    find_agent,
-    load_agent,
-    train_dqn,
-)
+from uavarm.control.dqn import SHIPPED_AGENTS, DqnSettings, find_agent, load_agent
 from uavarm.errors import UavarmError
 from uavarm.experiments import sim_settings, track_scenario
 from uavarm.scenario import load_scenario, scenario_for_robot

@@ -392,8 +392,9 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 def cmd_train_dqn(args: argparse.Namespace) -> int:
     """``train --agent dqn``: Stable-Baselines3's DQN on the Gymnasium environment."""
+    from uavarm.agents.training import TrainingInterrupted
     from uavarm.artifacts import check_output_dir, dumps, output_path
-    from uavarm.control.dqn import CKPT_FILE, TrainingInterrupted, require_deep
+    from uavarm.control.dqn import CKPT_FILE, require_deep
 
     require_deep()  # before planning: one line with the install command
     tabular = [f for f in ("episodes", "learning_rate", "bins", "initial_q", "eval_every",
@@ -415,7 +416,7 @@ def cmd_train_dqn(args: argparse.Namespace) -> int:
     settings = _dqn_settings(args)
     scenario, robot, target, base = _learning_inputs(args)
     seed = scenario.seed if args.seed is None else args.seed
-    from uavarm.control.dqn import train_dqn
+    from uavarm.agents.training import train_dqn
 
     progress = sys.stderr.isatty() and not args.json and not args.quiet
     try:
@@ -458,8 +459,8 @@ def _train_dqn_seeds(args: argparse.Namespace, named) -> int:
     import numpy as np
 
     from uavarm._io import write_text_atomic
+    from uavarm.agents.training import DqnSeed, dqn_seed_study
     from uavarm.artifacts import dumps
-    from uavarm.control.dqn import DqnSeed, dqn_seed_study
     from uavarm.studies import StudyIncomplete, check_backend, run_study
 
     check_backend(args.backend, args.address)

@@ -22,6 +22,10 @@ use_estimate             -        controllers read the filter's estimate instead
 estimator                -        "ekf" or "ukf" (:mod:`uavarm.estimation`)
 =======================  =======  ============================================================
 
+The named **conditions** (:data:`CONDITIONS`) pair a base mode with a disturbance: the cells
+of ``uavarm compare``, the environment's conditions and the DQN's training conditions;
+:func:`condition_setup` gives a scenario's base mode and disturbance under one of them.
+
 A gust starts at a Poisson arrival time, lasts ``gust_duration`` and has the shape
 ``F(t) = A d (1 - cos(2 pi (t - t_g) / gust_duration)) / 2``: its peak ``A`` is drawn uniformly in
 [0.5, 1] x ``gust_amplitude``, its direction ``d`` within 30 degrees of +x or -x (each sign equally
@@ -32,8 +36,9 @@ from __future__ import annotations
 
 import math
 import xml.etree.ElementTree as ET
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -227,3 +232,37 @@ def scale_arm_mass(robot: AerialManipulator, scale: float) -> AerialManipulator:
     return AerialManipulator.from_xml(text, ee_frame=robot.ee_frame, thrust=robot.thrust,
                                       source=f"{robot.source} (arm mass x{scale:g})",
                                       lock=dict(robot.locked))
+
+
+# ---------------------------------------------------------------------- named conditions
+HEAVY_SCALE = 2.0  # [-] the heavy arm: link masses doubled (urdf quadrotor_2link_heavy)
+
+#: The named conditions: (name, base mode, arm mass factor, changes to the scenario's
+#: ``[disturbance]``).
+CONDITIONS: tuple[tuple[str, str, float, dict[str, Any]], ...] = (
+    ("prescribed", "prescribed", 1.0, {}),
+    ("free", "free", 1.0, {}),
+    ("free, heavy arm", "free", HEAVY_SCALE, {}),
+    ("free, gusts", "free", 1.0, {"gust_amplitude": 2.0, "gust_rate": 0.5,
+                                  "gust_duration": 0.5}),
+    ("free, noisy estimate", "free", 1.0, {"position_noise": 0.01, "attitude_noise": 0.005,
+                                           "use_estimate": True}),
+)
+CONDITION_NAMES: tuple[str, ...] = tuple(c[0] for c in CONDITIONS)
+
+
+def condition_setup(scenario, condition: str) -> tuple[str, Disturbance]:
+    """The base mode and the disturbance of the condition named ``condition`` on ``scenario``
+    (its ``[disturbance]``, the arm mass scaled by the condition's factor).
+
+    Raises
+    ------
+    SimulationError
+        For a name not among :data:`CONDITIONS`.
+    """
+    named = {c[0]: c for c in CONDITIONS}
+    if condition not in named:
+        raise SimulationError(f"condition {condition!r} is not one of {', '.join(named)}")
+    _, mode, factor, changes = named[condition]
+    d0 = Disturbance.from_spec(scenario.disturbance)
+    return mode, replace(d0, arm_mass_scale=d0.arm_mass_scale * factor, **changes)

@@ -22,29 +22,28 @@ from numpy.typing import NDArray
 from planners.errors import InvalidParameterError, TrajectoryFileError
 from planners.trajectory import BaseTrajectory
 from uavarm._io import input_problem
-from uavarm.control import TRACK_CONTROLLERS
-from uavarm.control.arm import ComputedTorqueArm, train_rl_controller
-from uavarm.control.plan_table import PlanTable
-from uavarm.control.thrust import BaseController, BaseGains
-from uavarm.disturbance import Disturbance, scale_arm_mass
+from uavarm.disturbance import CONDITIONS as COMPARE_CONDITIONS
+from uavarm.disturbance import (  # noqa: F401 (condition_setup re-exported for callers)
+    HEAVY_SCALE,
+    Disturbance,
+    condition_setup,
+    scale_arm_mass,
+)
 from uavarm.errors import SimulationError, UnreachableError
 from uavarm.limits import MAX_INPUT_BYTES
+from uavarm.loop import (  # noqa: F401 (re-exported for the callers of this module)
+    base_controller,
+    base_start,
+    build_arm_controller,
+    run_closed_loop,
+    sim_settings,
+)
 from uavarm.model import AerialManipulator
-from uavarm.scenario import Scenario, build_region
+from uavarm.scenario import Scenario
 from uavarm.sim import SimResult, SimSettings, check_base_trajectory, simulate
 from uavarm.targets import Target
 
-HEAVY_SCALE = 2.0  # [-] the heavy arm: link masses doubled (urdf quadrotor_2link_heavy)
 _LOG_MARGIN = 0.5  # [s] a log window is read this much longer than the target (10 Hz samples)
-
-
-def base_start(scenario: Scenario, robot: AerialManipulator, target: Target) -> NDArray:
-    """Where the scenario's base starts (x, z) [m]: ``[region] start``, else the deepest point
-    of the feasible region at the target's first time (as the planner does)."""
-    if scenario.region.start is not None:
-        return np.array(scenario.region.start, dtype=float)
-    region = build_region(scenario, robot, target)
-    return np.asarray(region.best_position(float(target.t[0])), dtype=float)
 
 
 def load_base_trajectory(path: str | os.PathLike, scenario: Scenario, robot: AerialManipulator,
@@ -73,81 +72,6 @@ def load_base_trajectory(path: str | os.PathLike, scenario: Scenario, robot: Aer
         return BaseTrajectory.from_csv(p)
     except (TrajectoryFileError, InvalidParameterError) as exc:
         raise SimulationError(f"--base-trajectory: {exc}") from None
-
-
-def sim_settings(scenario: Scenario, **overrides: Any) -> SimSettings:
-    """:class:`SimSettings` from ``[simulation]`` (the arm rate: the target's)."""
-    s = scenario.simulation
-    kw = dict(physics_rate=s.physics_rate, base_rate=s.base_rate, base_mode=s.base_mode,
-              integrator=s.integrator)
-    kw.update({k: v for k, v in overrides.items() if v is not None})
-    return SimSettings(**kw)
-
-
-def build_arm_controller(name: str, robot: AerialManipulator, target: Target,
-                         base: BaseTrajectory, scenario: Scenario, seed: int, *,
-                         episodes: int | None = None, agents: str | os.PathLike | None = None,
-                         fit_bins: bool = False):
-    """An arm controller by name: ``rl`` (trained here on ``base``), ``mpc`` (the CasADi MPC
-    with the scenario's ``[mpc] horizon``, the target's period, the base loops' frequencies of
-    ``[simulation]`` for its prediction of the base, and the region's elbow branch),
-    ``baseline``, or ``dqn`` (a trained agent: :func:`uavarm.control.dqn.find_agent` in
-    ``agents``, else the one shipped for the scenario's robot; its training figures are the
-    budget it was trained with). ``fit_bins``: where the scenario's bins per joint do not fit
-    the memory budget (a 3-joint arm at 51 bins), the table learns at the finest that do, and
-    the figures' ``note`` says so (``uavarm compare``); otherwise that is an error.
-
-    Returns
-    -------
-    (controller, training figures or None)
-    """
-    pole = scenario.simulation.arm_pole
-    rate = scenario.simulation.arm_torque_rate or math.inf  # 0: no limit
-    if name == "baseline":
-        return ComputedTorqueArm(robot, target, base, pole=pole, torque_rate=rate), None
-    if name == "mpc":
-        from uavarm.control.mpc import MpcArm, MpcSettings
-
-        sim = scenario.simulation
-        settings = MpcSettings(horizon=scenario.mpc.horizon, dt=float(target.dt),
-                               base_position_hz=sim.position_hz, base_pitch_hz=sim.attitude_hz,
-                               mode=scenario.mpc.mode, solver=scenario.mpc.solver,
-                               library=scenario.mpc.library)
-        return MpcArm(robot, target, base, settings, branch=scenario.region.elbow), None
-    if name == "rl":
-        learning, note = scenario.learning, None
-        from uavarm.control.qlearning.mdp import bins_that_fit
-
-        fit = bins_that_fit(robot.n_arm, target.n, learning.memory_budget_gib)
-        if fit_bins and 2 <= fit < learning.bins:  # the table does not fit: the finest that does
-            note = (f"rl: {learning.bins} bins per joint need more than the memory budget of "
-                    f"{learning.memory_budget_gib:g} GiB for a {robot.n_arm}-joint arm; the "
-                    f"table learns at {fit} bins")
-            learning = replace(learning, bins=fit)
-        ctl, report = train_rl_controller(robot, target, base, learning, seed,
-                                          episodes=episodes, pole=pole,
-                                          smoothing=scenario.simulation.rl_smoothing,
-                                          torque_rate=rate)
-        f = report.figures()
-        out = {k: f[k] for k in ("episodes", "train_seconds", "rmse_m", "accuracy_pct",
-                                 "dp_rmse_m")}
-        out["bins"], out["note"] = learning.bins, note
-        return ctl, out
-    if name == "dqn":
-        from uavarm.control.dqn import find_agent, load_agent
-
-        where = find_agent(scenario.robot, agents)
-        if where is None:
-            raise SimulationError(f"no trained dqn agent for {Path(scenario.robot).stem}"
-                                  + (f" in {agents}" if agents else "")
-                                  + "; train one with `uavarm train --agent dqn --out DIR` and "
-                                    "pass --agent DIR")
-        ctl, meta = load_agent(where, scenario, base, robot=robot)
-        return ctl, {"env_steps": meta.get("env_steps"),
-                     "train_seconds": meta.get("train_seconds"), "cores": meta.get("cores"),
-                     "agent": str(where)}
-    raise SimulationError(f"arm controller {name!r} is not one of "
-                          f"{', '.join(TRACK_CONTROLLERS)}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -214,19 +138,14 @@ def track_scenario(scenario: Scenario, base: BaseTrajectory, *, controller: str 
     robot = scale_arm_mass(robot, d.arm_mass_scale)
     target = scenario.build_target()
     check_base_trajectory(robot, target, base, base_source)
-    settings = settings if settings is not None else sim_settings(scenario)
     training = None
     if arm_controller is None:
         arm_controller, training = build_arm_controller(controller, robot, target, base,
                                                         scenario, seed, episodes=episodes,
                                                         agents=agents)
-    sim_spec = scenario.simulation
-    mode = base_control if base_control is not None else sim_spec.base_control
-    gains = BaseGains(position_hz=sim_spec.position_hz, attitude_hz=sim_spec.attitude_hz)
-    tab = PlanTable.sample(base, target.t[0], target.t[-1], settings.base_rate)
-    bctl = BaseController(robot, tab, mode, gains)
-    sim = simulate(robot, base, target, arm_controller, settings, d, base_control=bctl,
-                   seed=seed)
+    sim = run_closed_loop(scenario, base, arm_controller, seed=seed, disturbance=d,
+                          settings=settings, base_control=base_control, robot=robot,
+                          base_source=base_source)
     return TrackResult(sim=sim, training=training, base_source=base_source,
                        controller=mpc_figures(arm_controller))
 
@@ -369,9 +288,6 @@ def instability_experiment(scenario: Scenario, base: BaseTrajectory, *,
                                                        scenario.disturbance.arm_mass_scale)}
     base_d = Disturbance.from_spec(scenario.disturbance)
     settings = sim_settings(scenario)
-    sim_spec = scenario.simulation
-    gains = BaseGains(position_hz=sim_spec.position_hz, attitude_hz=sim_spec.attitude_hz)
-    tab = PlanTable.sample(base, target.t[0], target.t[-1], settings.base_rate)
     cases = []
     moments = {name: hover_moment_check(robot, target, base) for name, robot in arms.items()}
     for ctl_name in controllers:
@@ -385,7 +301,8 @@ def instability_experiment(scenario: Scenario, base: BaseTrajectory, *,
                                 arm_mass_scale=base_d.arm_mass_scale *
                                 (heavy_scale if arm_name == "heavy" else 1.0))
                     sim = simulate(robot, base, target, ctl, settings, d,
-                                   base_control=BaseController(robot, tab, mode, gains),
+                                   base_control=base_controller(scenario, robot, base, target,
+                                                                settings, mode),
                                    seed=seed, duration=duration)
                     cases.append(InstabilityCase(ctl_name, arm_name, mode, pose, sim))
     return InstabilityResult(tuple(cases), moments, float(heavy_scale))
@@ -424,34 +341,7 @@ def format_instability_table(result: InstabilityResult) -> str:
 
 
 # ---------------------------------------------------------------------- RL vs MPC
-#: Conditions of :func:`compare_controllers`: (name, base mode, arm mass factor, disturbance).
-COMPARE_CONDITIONS: tuple[tuple[str, str, float, dict[str, Any]], ...] = (
-    ("prescribed", "prescribed", 1.0, {}),
-    ("free", "free", 1.0, {}),
-    ("free, heavy arm", "free", HEAVY_SCALE, {}),
-    ("free, gusts", "free", 1.0, {"gust_amplitude": 2.0, "gust_rate": 0.5,
-                                  "gust_duration": 0.5}),
-    ("free, noisy estimate", "free", 1.0, {"position_noise": 0.01, "attitude_noise": 0.005,
-                                           "use_estimate": True}),
-)
 COMPARE_CONTROLLERS = ("rl", "mpc", "baseline")
-
-
-def condition_setup(scenario: Scenario, condition: str) -> tuple[str, Disturbance]:
-    """The base mode and the disturbance of the compare condition named ``condition`` on
-    ``scenario`` (its ``[disturbance]``, the arm mass scaled by the condition's factor).
-
-    Raises
-    ------
-    SimulationError
-        For a name not among :data:`COMPARE_CONDITIONS`.
-    """
-    named = {c[0]: c for c in COMPARE_CONDITIONS}
-    if condition not in named:
-        raise SimulationError(f"condition {condition!r} is not one of {', '.join(named)}")
-    _, mode, factor, changes = named[condition]
-    d0 = Disturbance.from_spec(scenario.disturbance)
-    return mode, replace(d0, arm_mass_scale=d0.arm_mass_scale * factor, **changes)
 
 
 class _TimedArm:
@@ -499,9 +389,6 @@ def compare_controllers(scenario: Scenario, base: BaseTrajectory, *,
     rows: list[dict[str, Any]] = []
     built: dict[tuple[str, float], tuple[Any, float, dict | None]] = {}
     settings = sim_settings(scenario)
-    sim_spec = scenario.simulation
-    gains = BaseGains(position_hz=sim_spec.position_hz, attitude_hz=sim_spec.attitude_hz)
-    tab = PlanTable.sample(base, target.t[0], target.t[-1], settings.base_rate)
     base_d = Disturbance.from_spec(scenario.disturbance)
     for cond, mode, factor, changes in conditions:
         scale = base_d.arm_mass_scale * factor
@@ -521,8 +408,8 @@ def compare_controllers(scenario: Scenario, base: BaseTrajectory, *,
             timed = _TimedArm(ctl)
             d = replace(base_d, arm_mass_scale=scale, **changes)
             sim = simulate(robot, base, target, timed, replace(settings, base_mode=mode), d,
-                           base_control=BaseController(robot, tab, sim_spec.base_control,
-                                                       gains),
+                           base_control=base_controller(scenario, robot, base, target,
+                                                        settings),
                            seed=seed, duration=duration)
             if keep is not None:
                 keep[(name, cond)] = sim

@@ -39,7 +39,6 @@ from gymnasium import spaces
 from numpy.typing import NDArray
 
 from planners.trajectory import BaseTrajectory
-from uavarm.control.plan_table import PlanTable
 from uavarm.control.policy import (
     ACTION_KINDS,
     JOINT_STEP,
@@ -48,16 +47,15 @@ from uavarm.control.policy import (
     TrackingObservation,
     box_torque,
 )
-from uavarm.control.thrust import BaseController, BaseGains
-from uavarm.disturbance import Disturbance, scale_arm_mass
+from uavarm.disturbance import CONDITION_NAMES, Disturbance, condition_setup, scale_arm_mass
 from uavarm.errors import SimulationError, UavarmError
-from uavarm.experiments import COMPARE_CONDITIONS, condition_setup, sim_settings
+from uavarm.loop import base_controller, sim_settings
 from uavarm.metrics import step_reward
 from uavarm.scenario import Scenario, load_scenario, scenario_for_robot, with_robot
 from uavarm.sim import Plant, check_base_trajectory
 
 #: The conditions an episode can run under: those of ``uavarm compare``.
-CONDITIONS = tuple(c[0] for c in COMPARE_CONDITIONS)
+CONDITIONS = CONDITION_NAMES
 _TRAIL = 40  # [samples] EE and target trail drawn by render()
 
 
@@ -153,9 +151,7 @@ class ArmTrackingEnv(gym.Env):
         self.condition, self.disturbance, self.action_kind = condition, d, action
         settings = sim_settings(sc, base_mode=mode)
         spec = sc.simulation
-        gains = BaseGains(position_hz=spec.position_hz, attitude_hz=spec.attitude_hz)
-        tab = PlanTable.sample(traj, target.t[0], target.t[-1], settings.base_rate)
-        bctl = BaseController(robot, tab, spec.base_control, gains)
+        bctl = base_controller(sc, robot, traj, target, settings)
         self.plant = Plant(robot, traj, target, settings, d, base_control=bctl)
         self.observe = TrackingObservation(robot, target, traj, preview)
         rate = spec.arm_torque_rate or math.inf

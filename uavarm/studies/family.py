@@ -32,6 +32,7 @@ from pathlib import Path
 from typing import Any
 
 from uavarm._io import input_problem, unsafe_name
+from uavarm.disturbance import CONDITIONS
 from uavarm.errors import ScenarioError
 from uavarm.limits import MAX_INPUT_BYTES
 
@@ -152,7 +153,6 @@ def load_family(path: str | os.PathLike[str]) -> FamilySpec:
         unknown key, an empty or non-list range, a value of the wrong kind, an unknown variant
         or condition.
     """
-    from uavarm.experiments import COMPARE_CONDITIONS
     from uavarm.urdf_gen import VARIANTS
 
     path = Path(path)
@@ -175,7 +175,7 @@ def load_family(path: str | os.PathLike[str]) -> FamilySpec:
     scenario = raw.get("scenario")
     if scenario is not None and not isinstance(scenario, str):
         raise FamilyError(f"{path}: scenario must be a scenario's name or file, got {scenario!r}")
-    names = [c[0] for c in COMPARE_CONDITIONS]
+    names = [c[0] for c in CONDITIONS]
     conditions = raw.get("conditions", list(DEFAULT_CONDITIONS))
     if not isinstance(conditions, list) or not conditions or \
             any(c not in names for c in conditions):
