@@ -34,6 +34,7 @@ likely).
 
 from __future__ import annotations
 
+import copy
 import math
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, replace
@@ -186,7 +187,8 @@ def scale_arm_mass(robot: AerialManipulator, scale: float) -> AerialManipulator:
 
     The URDF file is read again and edited (``<mass>`` and ``<inertia>`` of every link below the
     first arm joint), so the result is a fresh :class:`AerialManipulator` built by Pinocchio
-    like any other variant; ``scale == 1`` returns ``robot`` itself.
+    like any other variant; ``scale == 1`` returns a copy of ``robot`` with its own Pinocchio
+    data and buffers, so that no two runs share the state of one robot object.
 
     Raises
     ------
@@ -196,7 +198,7 @@ def scale_arm_mass(robot: AerialManipulator, scale: float) -> AerialManipulator:
     if not (isinstance(scale, int | float) and math.isfinite(scale) and scale > 0):
         raise ModelError(f"arm mass scale must be > 0, got {scale!r}")
     if scale == 1.0:
-        return robot
+        return copy.deepcopy(robot)
     path = Path(robot.source)
     if not path.is_file():
         raise ModelError(f"{robot.source}: the arm mass can only be scaled for a robot loaded "
