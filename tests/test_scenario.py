@@ -96,3 +96,25 @@ def test_scenario_files_and_relative_paths(tmp_path):
         load_scenario("no-such-scenario")
     with pytest.raises(ScenarioError, match="no such file"):
         load_scenario(tmp_path / "absent.toml")
+
+
+def test_every_mpc_key_reaches_the_mpc_settings_under_its_own_name():
+    """[mpc] is mapped once: each key of the schema is a field of MpcSpec and of MpcSettings
+    with the schema's default, and a scenario's value arrives in the MPC's settings."""
+    import dataclasses
+
+    from uavarm.control.mpc import MpcSettings
+    from uavarm.loop import mpc_settings
+    from uavarm.scenario import SCHEMA, MpcSpec, load_scenario
+
+    keys = SCHEMA["mpc"]
+    spec = {f.name: f.default for f in dataclasses.fields(MpcSpec)}
+    settings = {f.name: f.default for f in dataclasses.fields(MpcSettings)}
+    assert set(spec) == set(keys)
+    for key, k in keys.items():
+        assert spec[key] == k.default == settings[key], key
+    sc = load_scenario()
+    other = {"horizon": 7, "mode": "rti", "solver": "ipopt", "library": "per-variant"}
+    sc = dataclasses.replace(sc, mpc=MpcSpec(**other))
+    got = mpc_settings(sc, sc.build_target())
+    assert {k: getattr(got, k) for k in other} == other

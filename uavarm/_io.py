@@ -137,3 +137,25 @@ def write_text_atomic(path: str | os.PathLike[str], text: str) -> Path:
     with atomic_open(path, "w") as fh:
         fh.write(text)
     return Path(path)
+
+
+# ------------------------------------------------------------------ environment overrides
+#: The environment variables uavarm reads, all here: each overrides a default that a setting
+#: also gives explicitly (the setting wins where it is given).
+ENVIRONMENT = {
+    "UAVARM_CACHE": "the folder of the cached plans and compiled MPC solvers "
+                    "(default ~/.cache/uavarm; MpcSettings.cache for the MPC's)",
+    "UAVARM_MPC_CODEGEN": "off: the MPC's codegen='auto' runs on CasADi's virtual machine "
+                          "instead of compiled C (MpcSettings.codegen='on' compiles anyway)",
+}
+
+
+def cache_root() -> Path:
+    """The cache folder: ``$UAVARM_CACHE``, else ``~/.cache/uavarm``."""
+    env = os.environ.get("UAVARM_CACHE")
+    return Path(env) if env else Path.home() / ".cache" / "uavarm"
+
+
+def codegen_turned_off() -> bool:
+    """Whether ``$UAVARM_MPC_CODEGEN`` is ``off`` (the automatic MPC codegen then stays off)."""
+    return os.environ.get("UAVARM_MPC_CODEGEN", "").lower() == "off"

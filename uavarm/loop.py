@@ -81,10 +81,10 @@ def mpc_settings(scenario: Scenario, target: Target):
     from uavarm.control.mpc import MpcSettings  # CasADi: only for the MPC
 
     sim = scenario.simulation
-    return MpcSettings(horizon=scenario.mpc.horizon, dt=float(target.dt),
-                       base_position_hz=sim.position_hz, base_pitch_hz=sim.attitude_hz,
-                       mode=scenario.mpc.mode, solver=scenario.mpc.solver,
-                       library=scenario.mpc.library)
+    # every [mpc] key is a field of the same name (a key added to the schema and MpcSpec
+    # reaches the MPC with no edit here)
+    return MpcSettings(**vars(scenario.mpc), dt=float(target.dt),
+                       base_position_hz=sim.position_hz, base_pitch_hz=sim.attitude_hz)
 
 
 def build_arm_controller(name: str, robot: AerialManipulator, target: Target,

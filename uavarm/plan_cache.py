@@ -11,7 +11,7 @@ new key, so a stale plan is never reused.
 
 The cache holds one ``<key>.csv`` per plan (the base trajectory, every channel at full
 precision: :meth:`BaseTrajectory.to_csv`, which writes atomically) under
-``cache_dir() / "plans"`` (``$UAVARM_CACHE`` or ``~/.cache/uavarm``, as the MPC's compiled
+``cache_root() / "plans"`` (``$UAVARM_CACHE`` or ``~/.cache/uavarm``, as the MPC's compiled
 solvers). A file that cannot be read is planned again and replaced.
 """
 
@@ -27,6 +27,7 @@ from typing import Any
 
 from planners.errors import InvalidParameterError, TrajectoryFileError
 from planners.trajectory import BaseTrajectory
+from uavarm._io import cache_root
 from uavarm.model import AerialManipulator
 from uavarm.scenario import Scenario
 
@@ -79,10 +80,8 @@ def plan_key(scenario: Scenario, robot: AerialManipulator, *, seed: int | None =
 
 
 def plan_cache_dir() -> Path:
-    """Where cached plans are kept: ``cache_dir() / "plans"``."""
-    from uavarm.control.mpc import cache_dir
-
-    return cache_dir() / "plans"
+    """Where cached plans are kept: :func:`uavarm._io.cache_root` ``/ "plans"``."""
+    return cache_root() / "plans"
 
 
 def store(key: str, trajectory: BaseTrajectory, folder: Path | None = None) -> Path | None:

@@ -329,10 +329,10 @@ class LearningSpec:
 class MpcSpec:
     """The ``[mpc]`` section (defaults: :data:`SCHEMA`)."""
 
-    horizon: int
-    mode: str = "converged"
-    solver: str = "sqp"
-    library: str = "per-arm-size"
+    horizon: int = SCHEMA["mpc"]["horizon"].default
+    mode: str = SCHEMA["mpc"]["mode"].default
+    solver: str = SCHEMA["mpc"]["solver"].default
+    library: str = SCHEMA["mpc"]["library"].default
 
 
 @dataclass(frozen=True)

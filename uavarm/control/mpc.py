@@ -182,13 +182,16 @@ from numpy.typing import NDArray
 
 from planners.trajectory import BaseTrajectory
 from uavarm import portable
+from uavarm._io import cache_root, codegen_turned_off
 from uavarm.control.symbolic import PlanarArmModel, SymbolicDynamics
 from uavarm.control.thrust import BaseGains
 from uavarm.errors import UavarmError
 from uavarm.model import N_BASE, AerialManipulator
+from uavarm.scenario import SCHEMA
 from uavarm.targets import Target
 
 log = logging.getLogger("uavarm.mpc")
+_D = SCHEMA["mpc"]  # the [mpc] keys' defaults, stated once
 log.addHandler(logging.NullHandler())  # an application that configures logging sees the lines
 
 SOLVERS = ("sqp", "fatrop", "ipopt")
@@ -224,7 +227,7 @@ class MpcSettings:
         solver, formulation, integrator, base prediction, codegen mode or Hessian.
     """
 
-    horizon: int = 20  # knots
+    horizon: int = _D["horizon"].default  # knots ([mpc] horizon)
     dt: float = 0.05  # [s] control period
     w_ee: float = 1.0e4  # [1/m^2] EE-target distance squared, every knot
     w_terminal: float = 1.0e4  # [1/m^2] at the last knot
@@ -239,7 +242,7 @@ class MpcSettings:
     w_v_redundant: float = 0.1
     # sqp: Gauss-Newton SQP, full steps, each step's QP solved by qp_solver, to tol on the
     # step | fatrop | ipopt (module docstring)
-    solver: str = "sqp"
+    solver: str = _D["solver"].default  # ([mpc] solver)
     formulation: str = "forward"  # forward: torques in | inverse: accelerations in (RNEA)
     integrator: str = "rk4"  # rk4 | midpoint (forward formulation)
     max_iter: int = 100
@@ -260,7 +263,7 @@ class MpcSettings:
     # converged: each step iterates to tol | rti: the real-time iteration, one Gauss-Newton
     # SQP step per control step (a QP of the problem linearised at the shifted last plan,
     # solved by qp_solver), from the plan the last step left
-    mode: str = "converged"
+    mode: str = _D["mode"].default  # ([mpc] mode)
     # the QP solver of the RTI and of the SQP: hpipm (interior point on the stage structure,
     # the Riccati recursion) | auto (qrqp while the last plan holds no bound active, else
     # osqp) | qrqp (CasADi's active-set QP on sparse QR) | osqp (ADMM)
@@ -268,7 +271,7 @@ class MpcSettings:
     # per-arm-size: the arm's numbers (masses, inertias, offsets, gravity) are parameters of
     # the NLP, so one compiled library serves every robot with that many joints |
     # per-variant: they are constants of the NLP, one library per robot
-    library: str = "per-arm-size"
+    library: str = _D["library"].default  # ([mpc] library)
     # directory of the compiled libraries; None: $UAVARM_CACHE or ~/.cache/uavarm, read when
     # the MPC is built (a study passes its own)
     cache: str | None = None
@@ -539,8 +542,7 @@ def cache_dir(settings: MpcSettings | None = None) -> Path:
     ``~/.cache/uavarm`` (libraries in its ``mpc`` folder)."""
     if settings is not None and settings.cache is not None:
         return Path(settings.cache)
-    env = os.environ.get("UAVARM_CACHE")
-    return Path(env) if env else Path.home() / ".cache" / "uavarm"
+    return cache_root()
 
 
 def c_compiler() -> str | None:
@@ -772,7 +774,7 @@ class ArmMpc:
         self.compiled, self.codegen_note = False, "codegen off"
         self._library_key: tuple[str, bytes] | None = None
         solver = self._rti = None
-        if s.codegen == "auto" and os.environ.get("UAVARM_MPC_CODEGEN", "").lower() == "off":
+        if s.codegen == "auto" and codegen_turned_off():
             self.codegen_note = "codegen off ($UAVARM_MPC_CODEGEN)"
         elif s.codegen in ("auto", "on"):
             functions = [rti] if rti is not None else \
