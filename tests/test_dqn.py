@@ -144,3 +144,94 @@ def test_dqn_seeds_run_as_a_study_and_each_is_the_single_run(tmp_path, capsys):
     assert json.loads(capsys.readouterr().out)["rows"] == seeds["rows"]
     assert main(["train", "--seeds", "2", "--base", str(PLAN), "--quiet"]) == 2
     assert "apply to --agent dqn" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------ hostile agent files
+class _Payload:
+    """A pickle that runs a shell command when it is unpickled."""
+
+    def __init__(self, marker: Path) -> None:
+        self.marker = marker
+
+    def __reduce__(self):
+        import os
+
+        return os.system, (f"touch {self.marker}",)
+
+
+def _crafted_agent(folder: Path, marker: Path, where: str) -> Path:
+    """The shipped default agent with a payload in its zip: in SB3's ``data`` (as the schedule
+    SB3 unpickles on load) or as the policy's weights file."""
+    import base64
+    import json as _json
+    import pickle
+    import shutil
+    import zipfile
+
+    folder.mkdir()
+    src = SHIPPED_AGENTS / "quadrotor_2link"
+    shutil.copy(src / "dqn.json", folder / "dqn.json")
+    payload = pickle.dumps(_Payload(marker))
+    with zipfile.ZipFile(src / "dqn.zip") as zin, \
+            zipfile.ZipFile(folder / "dqn.zip", "w") as zout:
+        for item in zin.infolist():
+            blob = zin.read(item.filename)
+            if item.filename == "data" and where == "data":
+                data = _json.loads(blob)
+                data["lr_schedule"] = {":type:": "<class 'function'>",
+                                       ":serialized:": base64.b64encode(payload).decode()}
+                blob = _json.dumps(data).encode()
+            if item.filename == "policy.pth" and where == "weights":
+                blob = payload
+            zout.writestr(item, blob)
+    return folder
+
+
+def test_a_crafted_schedule_in_the_agent_runs_nothing(default, tmp_path):
+    from stable_baselines3 import DQN
+
+    sc, base = default
+    marker = tmp_path / "ran"
+    agent = _crafted_agent(tmp_path / "agent", marker, "data")
+    DQN.load(agent / "dqn.zip", device="cpu")  # the library's own load
+    assert marker.exists(), "the payload is live: the library's load ran it"
+    marker.unlink()
+    arm, meta = load_agent(agent, sc, base)
+    assert not marker.exists()
+    shipped, _ = load_agent(SHIPPED_AGENTS / "quadrotor_2link", sc, base)
+    rng = np.random.default_rng(0)
+    for _ in range(50):  # the same greedy actions as the untouched agent
+        obs = rng.normal(size=arm.observe.size)
+        assert arm.policy(obs) == shipped.policy(obs)
+
+
+def test_a_crafted_weights_file_is_refused_and_runs_nothing(default, tmp_path, capsys):
+    sc, base = default
+    marker = tmp_path / "ran"
+    agent = _crafted_agent(tmp_path / "agent", marker, "weights")
+    with pytest.raises(UavarmError, match="weights cannot be loaded"):
+        load_agent(agent, sc, base)
+    assert not marker.exists()
+    assert main(["track", "default", "--controller", "dqn", "--agent", str(agent),
+                 "--base-trajectory", str(PLAN), "--quiet"]) == 2
+    assert not marker.exists()
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "weights cannot be loaded" in err[0]
+
+
+def test_the_loaded_policy_acts_as_the_librarys_load_of_the_same_agent(default):
+    """Only the weights are read, into a network built from the agent's settings: its greedy
+    actions are the library's loaded model's."""
+    from stable_baselines3 import DQN
+
+    from uavarm.control.dqn import feature_scale, scaled
+
+    sc, base = default
+    arm, _ = load_agent(SHIPPED_AGENTS / "quadrotor_2link", sc, base)
+    model = DQN.load(SHIPPED_AGENTS / "quadrotor_2link" / "dqn.zip", device="cpu")
+    scale = feature_scale(arm.observe)
+    rng = np.random.default_rng(1)
+    for _ in range(200):
+        obs = rng.normal(size=arm.observe.size) * scale
+        a, _ = model.predict(scaled(obs, scale), deterministic=True)
+        assert arm.policy(obs) == int(a)

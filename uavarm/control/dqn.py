@@ -46,6 +46,8 @@ from uavarm.errors import LearningError, UavarmError
 DEEP_HINT = ('the deep-RL agent needs the optional extra "deep": run `uv sync --extra deep` '
              '(or `pip install "uavarm[deep]"`)')
 AGENT_FILE, META_FILE = "dqn.zip", "dqn.json"
+WEIGHTS_ENTRY = "policy.pth"  # the policy's weights inside the agent's zip (tensors only)
+MAX_WEIGHTS_BYTES = 256 << 20  # [bytes] refused beyond: a policy of this kind is < 10 MB
 CKPT_FILE, CKPT_BUFFER, CKPT_META = "checkpoint.zip", "checkpoint_buffer.pkl", "checkpoint.json"
 _OBS_CLIP = 10.0  # [-] scaled observations are clipped to +- this
 
@@ -194,14 +196,28 @@ def load_agent(path: str | os.PathLike, scenario, base, robot=None, name: str = 
     """A saved agent (``dqn.zip`` or its run directory) as an arm controller, with its
     training figures.
 
+    Nothing in the files runs. Stable-Baselines3's own ``DQN.load`` unpickles objects that the
+    zip carries (its schedules, its spaces), so a crafted zip could run code; here the policy is
+    built anew from the agent's description (``dqn.json``, plain JSON: the network's layer
+    sizes) and this robot's observation and action spaces, and only its weights are read, from
+    the zip's ``policy.pth`` with ``torch.load(..., weights_only=True)``, which refuses
+    anything but tensors.
+
     Raises
     ------
     UavarmError
-        A missing extra, a missing or unreadable file, or an agent trained for another
-        observation space (another arm) than ``scenario``'s robot.
+        A missing extra, a missing or unreadable file, weights that are not a plain tensor file
+        of this network, or an agent trained for another observation space (another arm)
+        than ``scenario``'s robot.
     """
     require_deep()
-    from stable_baselines3 import DQN
+    import io
+    import warnings
+    import zipfile
+
+    import torch
+    from gymnasium import spaces
+    from stable_baselines3.dqn.policies import DQNPolicy
 
     p = Path(path)
     if p.is_dir():
@@ -212,7 +228,7 @@ def load_agent(path: str | os.PathLike, scenario, base, robot=None, name: str = 
     try:
         meta = json.loads(meta_path.read_text())
         s = DqnSettings.from_dict(meta["settings"])
-    except (ValueError, KeyError, TypeError) as exc:
+    except (ValueError, KeyError, TypeError, AttributeError, LearningError) as exc:
         raise UavarmError(f"{meta_path}: not an agent's description ({exc})") from None
     arm = policy_controller(None, scenario, base, s, robot=robot, name=name)
     size = arm.observe.size
@@ -221,11 +237,25 @@ def load_agent(path: str | os.PathLike, scenario, base, robot=None, name: str = 
                           f"({meta.get('n_arm')} joints) but this robot gives {size} "
                           f"({arm.robot.n_arm} joints); train one for it with "
                           f"`uavarm train --agent dqn`")
+    policy = DQNPolicy(spaces.Box(-_OBS_CLIP, _OBS_CLIP, (size,), np.float32),
+                       spaces.Discrete(arm.motion.n_actions), lambda _: 0.0,
+                       net_arch=list(s.net_arch))
     try:
-        model = DQN.load(p, device="cpu")
-    except Exception as exc:  # the library raises many kinds for a bad zip
-        raise UavarmError(f"{p}: cannot be loaded ({type(exc).__name__}: {exc})") from None
-    if model.observation_space.shape != (size,):
-        raise UavarmError(f"{p}: the agent's observation space {model.observation_space.shape} "
-                          f"does not match the robot's ({size},)")
-    return policy_controller(model, scenario, base, s, robot=robot, name=name), meta
+        with zipfile.ZipFile(p) as z:
+            info = z.getinfo(WEIGHTS_ENTRY)
+            if info.file_size > MAX_WEIGHTS_BYTES:
+                raise UavarmError(f"{p}: its {WEIGHTS_ENTRY} has {info.file_size} bytes, more "
+                                  f"than the {MAX_WEIGHTS_BYTES} a policy of this size needs")
+            blob = z.read(WEIGHTS_ENTRY)
+        with warnings.catch_warnings():  # torch's notes on a foreign pickle: the error says it
+            warnings.simplefilter("ignore")
+            state = torch.load(io.BytesIO(blob), map_location="cpu", weights_only=True)
+        policy.load_state_dict(state)
+    except UavarmError:
+        raise
+    except Exception as exc:  # a bad zip, a pickle that is not weights, another network
+        text = str(exc).splitlines()[0] if str(exc) else ""
+        raise UavarmError(f"{p}: its weights cannot be loaded ({type(exc).__name__}: "
+                          f"{text[:200]})") from None
+    policy.set_training_mode(False)
+    return policy_controller(policy, scenario, base, s, robot=robot, name=name), meta
