@@ -6,6 +6,7 @@ from __future__ import annotations
 import base64
 import io
 import signal
+import os
 import socket
 import subprocess
 import sys
@@ -122,3 +123,51 @@ def test_a_run_of_another_robot_is_refused(tmp_path, capsys):
     bad.write_text("t_s,x_m\n0,0\n")
     assert main(["view", "quadrotor_2link", str(bad), "--port", str(_free_port())]) == 2
     assert "missing column" in capsys.readouterr().err
+
+
+def _listeners(pid: int) -> set[tuple[str, int]]:
+    """(address, port) of the TCP sockets that process ``pid`` listens on (Linux /proc)."""
+    import ipaddress
+
+    inodes = set()
+    for fd in Path(f"/proc/{pid}/fd").iterdir():
+        try:
+            target = os.readlink(fd)
+        except OSError:
+            continue
+        if target.startswith("socket:["):
+            inodes.add(target[8:-1])
+    out = set()
+    for table, size in (("tcp", 4), ("tcp6", 16)):
+        for line in Path(f"/proc/{pid}/net/{table}").read_text().splitlines()[1:]:
+            f = line.split()
+            if f[3] != "0A" or f[9] not in inodes:  # 0A: LISTEN
+                continue
+            addr_hex, port_hex = f[1].split(":")
+            raw = bytes.fromhex(addr_hex)
+            raw = b"".join(raw[i:i + 4][::-1] for i in range(0, len(raw), 4))
+            out.add((str(ipaddress.ip_address(raw if size == 16 else raw[:4])),
+                     int(port_hex, 16)))
+    return out
+
+
+@pytest.mark.parametrize("host", [None, "::1"])
+def test_the_viewer_listens_on_loopback_only(host):
+    port = _free_port()
+    argv = [sys.executable, "-m", "uavarm.cli", "view", "quadrotor_2link", "--port", str(port),
+            "--seconds", "30"] + (["--host", host] if host else [])
+    proc = subprocess.Popen(argv, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    try:
+        line = proc.stdout.readline()
+        shown = "[::1]" if host == "::1" else "127.0.0.1"
+        assert f"http://{shown}:{port}/static/" in line, (line, proc.stderr.read())
+        listening = _listeners(proc.pid)
+        assert (host or "127.0.0.1", port) in listening, listening
+        # nothing on every interface, IPv4 or IPv6, and nothing off this machine
+        import ipaddress
+
+        assert all(ipaddress.ip_address(a).is_loopback for a, _ in listening), listening
+    finally:
+        proc.kill()
+        proc.wait()

@@ -888,7 +888,7 @@ def cmd_view(args: argparse.Namespace) -> int:
     from uavarm.view import Viewer, check_port
 
     robot = load_robot(args.urdf, lock=dict(args.lock or ()), allow_no_hover=True)
-    check_port(args.port)  # before the run is read: one line for a port in use
+    check_port(args.port, args.host)  # before the run is read: one line for a port in use
     run = None
     if args.run:
         from uavarm.animate import load_run
@@ -901,7 +901,7 @@ def cmd_view(args: argparse.Namespace) -> int:
     import io
 
     with contextlib.redirect_stdout(io.StringIO()):  # meshcat prints its own URL banner
-        viewer = Viewer(robot, args.port)
+        viewer = Viewer(robot, args.port, args.host)
     import signal
 
     # "until Ctrl-C" whatever this process inherited: a parent may have left SIGINT ignored
@@ -1269,7 +1269,10 @@ def build_parser() -> argparse.ArgumentParser:
     vw.add_argument("run", nargs="?", default=None,
                     help="a run folder or a run's CSV (track --out, report) to play")
     vw.add_argument("--port", type=int, default=7000,
-                    help="port of the web page on 127.0.0.1 (default 7000)")
+                    help="port of the web page (default 7000)")
+    vw.add_argument("--host", default="127.0.0.1",
+                    help="address the web page listens on (default 127.0.0.1: this machine "
+                         "only; ::1 for IPv6 loopback; 0.0.0.0 opens it to the network)")
     vw.add_argument("--fps", type=_positive_float, default=30.0,
                     help="frames per second of the playback (default 30)")
     vw.add_argument("--seconds", type=_positive_float, default=None,

@@ -6,8 +6,10 @@ the model's own kinematics: a box for the body, a cylinder per rotor pair and on
 (from each joint to the next, or to the EE), a sphere at the EE. A recorded run
 (:func:`uavarm.animate.load_run`) is played from its states, in a loop, at its own pace.
 
-The meshcat server (its ZeroMQ bridge and the web page) runs in this process on 127.0.0.1, at
-the port asked for; the viewer needs the optional extra ``view`` (``uv sync --extra view``):
+The meshcat server (its ZeroMQ bridge and the web page) runs in this process; the web page
+listens on 127.0.0.1 only (``host`` to choose another address: meshcat's own server would listen
+on every interface, whatever host it is given), at the port asked for, and the ZeroMQ bridge on
+127.0.0.1 always; the viewer needs the optional extra ``view`` (``uv sync --extra view``):
 meshcat pulls in IPython, pyzmq, tornado and pyngrok, which the default install leaves out.
 """
 
@@ -84,22 +86,31 @@ def primitive_geometry(robot: AerialManipulator) -> pin.GeometryModel:
     return geom
 
 
-def check_port(port: int) -> None:
-    """Fail with one line when ``port`` on 127.0.0.1 is not free.
+#: Where the web page listens unless asked otherwise: this machine only.
+LOOPBACK = "127.0.0.1"
+
+
+def check_port(port: int, host: str = LOOPBACK) -> None:
+    """Fail with one line when ``port`` on ``host`` is not free or ``host`` is no address of
+    this machine.
 
     Raises
     ------
     ViewerError
-        When the port is out of range or in use.
+        When the port is out of range or in use, or the host cannot be bound.
     """
     if not 1 <= port <= 65535:
         raise ViewerError(f"--port must be in [1, 65535], got {port}")
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    with socket.socket(family, socket.SOCK_STREAM) as s:
         try:
-            s.bind(("127.0.0.1", port))
-        except OSError:
-            raise ViewerError(f"port {port} on 127.0.0.1 is in use; give another with "
-                              f"--port") from None
+            s.bind((host, port))
+        except OSError as exc:
+            if exc.errno == 98:  # EADDRINUSE
+                raise ViewerError(f"port {port} on {host} is in use; give another with "
+                                  f"--port") from None
+            raise ViewerError(f"--host {host}: cannot listen there ({exc.strerror or exc})"
+                              ) from None
 
 
 class Viewer:
@@ -108,7 +119,7 @@ class Viewer:
     ``url`` is the page to open. :meth:`show` displays a configuration, :meth:`play` a run.
     """
 
-    def __init__(self, robot: AerialManipulator, port: int) -> None:
+    def __init__(self, robot: AerialManipulator, port: int, host: str = LOOPBACK) -> None:
         try:
             import meshcat
             from meshcat.servers.zmqserver import ZMQWebSocketBridge
@@ -116,14 +127,25 @@ class Viewer:
         except ImportError as exc:
             raise ViewerError(f"the viewer needs meshcat ({exc.name} is missing): "
                               f"uv sync --extra view") from None
-        check_port(port)
+        check_port(port, host)
+
+        class Bridge(ZMQWebSocketBridge):
+            """meshcat's bridge with its web server bound to ``host`` alone (meshcat's own
+            listens on every interface); its ZeroMQ socket stays on 127.0.0.1."""
+
+            def make_app(self):
+                app = super().make_app()
+                listen = app.listen
+                app.listen = lambda p, **kw: listen(p, address=host, **kw)
+                return app
+
         ready = threading.Event()
         box: dict[str, Any] = {}
 
         def serve() -> None:
             asyncio.set_event_loop(asyncio.new_event_loop())
             try:
-                box["bridge"] = ZMQWebSocketBridge(host="127.0.0.1", port=port)
+                box["bridge"] = Bridge(host=LOOPBACK, port=port)
             except BaseException as exc:  # reported by the main thread
                 box["error"] = exc
                 ready.set()
@@ -138,7 +160,8 @@ class Viewer:
             raise ViewerError(f"the meshcat server did not start on port {port}: "
                               f"{box.get('error', 'timed out')}")
         self.bridge = box["bridge"]
-        self.url = self.bridge.web_url
+        shown = f"[{host}]" if ":" in host else host
+        self.url = f"http://{shown}:{self.bridge.fileserver_port}/static/"
         self.robot = robot
         geom = primitive_geometry(robot)
         self.viz = MeshcatVisualizer(robot.model, geom, geom)
