@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import base64
 import io
-import signal
 import os
+import signal
 import socket
 import subprocess
 import sys
