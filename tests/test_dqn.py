@@ -13,6 +13,7 @@ import pytest
 
 from planners.trajectory import BaseTrajectory
 from uavarm.agents.training import TrainingInterrupted, train_dqn
+from uavarm.artifacts import record_outputs
 from uavarm.cli import main
 from uavarm.control.dqn import SHIPPED_AGENTS, DqnSettings, find_agent, load_agent
 from uavarm.errors import UavarmError
@@ -105,6 +106,7 @@ def test_cli_trains_and_reports_the_tabular_learner_s_keys(tmp_path, capsys):
     assert (tmp_path / "dqn" / "dqn.zip").is_file()
     # a second run over the first's folder with a checkpoint left needs --resume or --force
     (tmp_path / "dqn" / "checkpoint.zip").write_bytes(b"")
+    record_outputs(tmp_path / "dqn", [tmp_path / "dqn" / "checkpoint.zip"])  # left by a run
     assert main(["train", "--agent", "dqn", "--base", str(PLAN), "--out",
                  str(tmp_path / "dqn"), "--quiet"]) == 2
     assert "--resume" in capsys.readouterr().err
@@ -235,3 +237,18 @@ def test_the_loaded_policy_acts_as_the_librarys_load_of_the_same_agent(default):
         obs = rng.normal(size=arm.observe.size) * scale
         a, _ = model.predict(scaled(obs, scale), deterministic=True)
         assert arm.policy(obs) == int(a)
+
+
+@pytest.mark.parametrize("where", ["/nonexistent", "/etc", "empty", "scenario.toml"])
+def test_an_agent_asked_for_that_is_not_there_is_an_error_not_the_shipped_one(where, tmp_path,
+                                                                                capsys):
+    if where == "empty":
+        (tmp_path / "empty").mkdir()
+    if where == "scenario.toml":
+        (tmp_path / "scenario.toml").write_text('name = "x"\n')
+    path = where if where.startswith("/") else str(tmp_path / where)
+    assert find_agent("quadrotor_2link", path) is None
+    assert main(["track", "default", "--controller", "dqn", "--agent", path,
+                 "--base-trajectory", str(PLAN), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no trained dqn agent" in err[0] and path in err[0]

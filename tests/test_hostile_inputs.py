@@ -383,8 +383,11 @@ def test_a_finished_training_is_refused_before_any_planning(tmp_path, capsys, mo
         raise AssertionError("planned before the checkpoint check")
 
     monkeypatch.setattr(planning, "plan_scenario", no_planning)
+    from uavarm.artifacts import write_manifest
+
     (tmp_path / "o").mkdir()
     (tmp_path / "o" / "checkpoint.npz").write_bytes(b"a finished run's checkpoint")
+    write_manifest(tmp_path / "o")  # a folder a training wrote
     refused(capsys, ["train", "--quiet", "--out", str(tmp_path / "o")], "checkpoint exists")
 
 

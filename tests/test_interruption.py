@@ -19,7 +19,7 @@ from pathlib import Path
 import pytest
 
 from uavarm._io import atomic_open, write_text_atomic
-from uavarm.artifacts import MARKER, staged_dir
+from uavarm.artifacts import MARKER, staged_dir, write_manifest
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -75,7 +75,7 @@ def test_a_folder_writer_killed_while_filling_leaves_the_old_folder(tmp_path):
     out = tmp_path / "plan"
     out.mkdir()
     (out / "trajectory.csv").write_text("old, complete")
-    (out / MARKER).write_text("")  # a folder a stage wrote
+    write_manifest(out)  # a folder a stage wrote
     _kill_when_ready("""
         import time
         from pathlib import Path
@@ -96,7 +96,7 @@ def test_a_folder_writer_killed_between_its_renames_gets_the_old_folder_back(tmp
     out = tmp_path / "report"
     out.mkdir()
     (out / "index.md").write_text("old report")
-    (out / MARKER).write_text("")
+    write_manifest(out)
     _kill_when_ready("""
         import os, time
         from pathlib import Path
@@ -104,13 +104,15 @@ def test_a_folder_writer_killed_between_its_renames_gets_the_old_folder_back(tmp
         real = os.replace
         def replace_then_stop(src, dst):
             real(src, dst)
-            print("ready", flush=True)
-            time.sleep(60)
+            if Path(src).name == "report":  # the old folder moved aside, the new not in
+                print("ready", flush=True)
+                time.sleep(60)
         artifacts.os.replace = replace_then_stop
         with artifacts.staged_dir("report") as tmp:
             (Path(tmp) / "index.md").write_text("new report")
         """, tmp_path)
-    assert not out.exists() and (tmp_path / ".report.old" / "index.md").exists()
+    aside = list(tmp_path.glob(".report.old-*"))
+    assert not out.exists() and len(aside) == 1 and (aside[0] / "index.md").exists()
     with pytest.raises(RuntimeError):
         with staged_dir(out):  # the next run puts the old folder back before anything else
             raise RuntimeError("this run fails too")
@@ -136,6 +138,7 @@ def test_uavarm_plan_killed_while_writing_keeps_the_previous_plan(tmp_path):
     out.mkdir()
     for name in ("trajectory.csv", "plan.json", "plan.png"):
         (out / name).write_text(f"previous {name}")
+    write_manifest(out)  # the previous plan's folder, as a stage leaves it
     _kill_when_ready("""
         import time
         import uavarm.plots as plots
@@ -147,7 +150,8 @@ def test_uavarm_plan_killed_while_writing_keeps_the_previous_plan(tmp_path):
         if __name__ == "__main__":
             main(["plan", "tiny.toml", "--quiet", "--out", "out"])
         """, tmp_path)
-    assert sorted(p.name for p in out.iterdir()) == ["plan.json", "plan.png", "trajectory.csv"]
+    assert sorted(p.name for p in out.iterdir()) == [MARKER, "plan.json", "plan.png",
+                                                      "trajectory.csv"]
     assert (out / "plan.json").read_text() == "previous plan.json"
 
 

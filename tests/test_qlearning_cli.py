@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from planners.trajectory import BaseTrajectory, VehicleLimits
+from uavarm.artifacts import write_manifest
 from uavarm.cli import main
 
 SCENARIO = """
@@ -93,6 +94,7 @@ def test_resume_through_files_equals_one_run(task, capsys):
     part = train(mdp, LearnSettings.from_spec(scenario.learning), 0, stop_after=100)
     ck.parent.mkdir()
     save_checkpoint(ck, part.state)
+    write_manifest(ck.parent)  # the folder of that first run
     assert run(capsys, *common, "--out", str(tmp / "part"), "--resume")[0] == 0
     with np.load(tmp / "full" / "qtable.npz") as a, np.load(tmp / "part" / "qtable.npz") as b:
         assert np.array_equal(a["q"], b["q"])
@@ -126,6 +128,7 @@ def test_corrupt_or_mismatched_checkpoint_is_not_overwritten(task, capsys):
     out_dir.mkdir()
     ck = out_dir / "checkpoint.npz"
     ck.write_bytes(b"not a zip file")
+    write_manifest(out_dir)  # as if a training of ours had left it
     code, _, err = run(capsys, "train", sc, "--base", csv, "--out", str(out_dir), "--resume",
                        "--checkpoint-every", "50")
     assert code == 2 and "corrupt or not a checkpoint" in err

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+from uavarm.artifacts import write_manifest
 from uavarm.cli import main
 
 FAILING_PLAN = """
@@ -45,7 +46,8 @@ def test_failed_stage_is_named_and_the_report_still_lands(tmp_path, capsys):
     old = out / "index.md"
     out.mkdir()
     old.write_text("an older report")
-    (out / "metrics.json").write_text("{}")  # what shows the folder is a report
+    (out / "metrics.json").write_text("{}")
+    write_manifest(out)  # what shows the folder is uavarm's
     assert main(["report", str(scen), "--out", str(out), "--quick", "--quiet", "--json"]) == 1
     captured = capsys.readouterr()
     metrics = json.loads(captured.out)

@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import os
 import re
+import secrets
 import shutil
 import tempfile
 from collections.abc import Iterator
@@ -67,9 +68,20 @@ def input_problem(path: str | os.PathLike[str], max_bytes: int) -> str:
     return ""
 
 
+#: This process's token in the names of its temporaries: with its PID, what a stale
+#: temporary must carry to be removed (a file that merely looks like ``.NAME.tmp-PID-...`` is
+#: somebody else's and stays)
+_TOKEN = secrets.token_hex(8)
+
+
+def process_token() -> str:
+    """This process's token (16 hexadecimal digits) in the names of its temporaries."""
+    return _TOKEN
+
+
 def temporary_prefix(path: str | os.PathLike[str]) -> str:
-    """The name prefix of this process's temporaries for ``path``: ``.NAME.tmp-PID-``."""
-    return f".{Path(path).name}.tmp-{os.getpid()}-"
+    """The name prefix of this process's temporaries for ``path``: ``.NAME.tmp-PID-TOKEN-``."""
+    return f".{Path(path).name}.tmp-{os.getpid()}-{_TOKEN}-"
 
 
 def _alive(pid: int) -> bool:
@@ -83,11 +95,12 @@ def _alive(pid: int) -> bool:
 
 
 def remove_stale_temporaries(path: str | os.PathLike[str]) -> list[Path]:
-    """Remove the temporaries of ``path`` (files or folders beside it, ``.NAME.tmp-PID-*``)
-    whose writing process no longer runs; returns what was removed. Those of running processes
-    (a concurrent writer) are left alone."""
+    """Remove the temporaries of ``path`` (files or folders beside it named
+    ``.NAME.tmp-PID-TOKEN-*``, as :func:`temporary_prefix` makes them) whose writing process
+    no longer runs; returns what was removed. Those of running processes (a concurrent
+    writer), and anything not named so (a user's own file), are left alone."""
     path = Path(path)
-    pattern = re.compile(rf"\.{re.escape(path.name)}\.tmp-(\d+)-")
+    pattern = re.compile(rf"\.{re.escape(path.name)}\.tmp-(\d+)-[0-9a-f]{{16}}-")
     removed = []
     try:
         entries = list(path.parent.iterdir())

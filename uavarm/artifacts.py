@@ -15,7 +15,13 @@ from typing import Any
 
 import numpy as np
 
-from uavarm._io import remove_stale_temporaries, temporary_prefix, unsafe_name
+from uavarm._io import (
+    process_token,
+    remove_stale_temporaries,
+    temporary_prefix,
+    unsafe_name,
+    write_text_atomic,
+)
 from uavarm.errors import UavarmError
 
 #: Home of the exported missions when none is given: PX4's SITL default home (Zurich).
@@ -60,24 +66,95 @@ def inside(path: str | os.PathLike[str], root: str | os.PathLike[str]) -> Path:
     return Path(path)
 
 
+#: The manifest of an output folder: the files uavarm wrote there (JSON). A later write
+#: replaces those files and no others: a folder with any file the manifest does not list is
+#: refused whole, and nothing in it changes.
+MARKER = ".uavarm-output"
+#: What a stage's folder holds (kept for the callers that name them; the manifest decides).
+PLAN_FILES = ("plan.json", "trajectory.csv")
+
+
+def written_files(folder: str | os.PathLike[str]) -> set[str] | None:
+    """The files (paths relative to ``folder``, with ``/``) that the folder's manifest lists,
+    or None where there is no manifest of ours (none, or not one uavarm wrote)."""
+    try:
+        data = json.loads((Path(folder) / MARKER).read_text(encoding="utf-8"))
+    except (OSError, ValueError, UnicodeDecodeError):
+        return None
+    if not isinstance(data, dict) or data.get("written_by") != "uavarm":
+        return None
+    files = data.get("files")
+    if not isinstance(files, list) or not all(isinstance(f, str) for f in files):
+        return None
+    return set(files)
+
+
+def _contents(folder: Path) -> set[str]:
+    """Every file below ``folder`` (links count as files and are not followed), relative."""
+    out = set()
+    for root, dirs, files in os.walk(folder, followlinks=False):
+        rel = Path(root).relative_to(folder)
+        out |= {(rel / f).as_posix() for f in files}
+        out |= {(rel / d).as_posix() for d in dirs if (Path(root) / d).is_symlink()}
+    return out
+
+
+def foreign_files(folder: str | os.PathLike[str]) -> list[str]:
+    """The files in ``folder`` that uavarm did not write (not in its manifest; every file but
+    the manifest where there is none), sorted."""
+    folder = Path(folder)
+    listed = written_files(folder) or set()
+    return sorted(_contents(folder) - listed - {MARKER})
+
+
+def write_manifest(folder: str | os.PathLike[str], files: set[str] | None = None) -> Path:
+    """Write the manifest of ``folder``: ``files`` (default: every file in it now)."""
+    folder = Path(folder)
+    files = (_contents(folder) if files is None else set(files)) - {MARKER}
+    data = {"written_by": "uavarm", "note": "the files uavarm wrote here; a later run "
+            "replaces these and refuses a folder that holds any other", "files": sorted(files)}
+    return write_text_atomic(folder / MARKER, json.dumps(data, indent=1) + "\n")
+
+
+def record_outputs(folder: str | os.PathLike[str], paths) -> Path:
+    """Add ``paths`` (files written into ``folder``) to its manifest."""
+    folder = Path(folder)
+    have = written_files(folder) or set()
+    new = {Path(p).resolve().relative_to(folder.resolve()).as_posix() for p in paths}
+    return write_manifest(folder, have | new)
+
+
+def _foreign_error(out: Path, foreign: list[str]) -> OutputError:
+    more = f" and {len(foreign) - 1} more" if len(foreign) > 1 else ""
+    if not (out / MARKER).exists():
+        why = " (it has no manifest of uavarm's files)"
+    elif written_files(out) is None:
+        why = (" (its marker is an older uavarm's, which listed no files: move the folder "
+               "away to write it anew)")
+    else:
+        why = ""
+    return OutputError(f"{out}: holds files that uavarm did not write ({foreign[0]!r}{more})"
+                       f"{why}; give a new or empty folder (nothing here was changed)")
+
+
 def check_output_dir(out: str | os.PathLike[str], owns: tuple[str, ...] | None = None) -> Path:
-    """Fail early (before any work) when ``out`` cannot become a folder.
+    """Fail early (before any work) when ``out`` cannot become a folder of uavarm's.
 
     Raises
     ------
     OutputError
-        When ``out`` is an existing file or a symbolic link, or its nearest existing parent is
-        not writable; with ``owns`` (a stage that replaces ``out`` whole, see
-        :func:`staged_dir`), also when ``out`` is a folder that no stage wrote.
+        When ``out`` is an existing file or a symbolic link, a folder that holds any file its
+        manifest does not list (the user's own, or an older version's output), or its nearest
+        existing parent is not writable. ``owns`` is accepted for the callers that name what
+        a stage writes; the manifest decides.
     """
     out = Path(out)
     if out.is_symlink():
         raise OutputError(f"{out}: is a symbolic link; give the folder it points to")
     if out.exists() and not out.is_dir():
         raise OutputError(f"{out}: is a file, not a folder")
-    if owns is not None and out.is_dir() and not _replaceable(out, owns):
-        raise OutputError(f"{out}: holds files that uavarm did not write; give a new or empty "
-                          f"folder (this one is left as it is)")
+    if out.is_dir() and (foreign := foreign_files(out)):
+        raise _foreign_error(out, foreign)
     parent = out.parent
     while not parent.exists():
         parent = parent.parent
@@ -86,70 +163,71 @@ def check_output_dir(out: str | os.PathLike[str], owns: tuple[str, ...] | None =
     return out
 
 
-#: The file that marks a folder as a stage's output, which the next run may replace whole.
-MARKER = ".uavarm-output"
-#: The files that show a folder is a plan (one written before folders carried a marker).
-PLAN_FILES = ("plan.json", "trajectory.csv")
+def _aside_name(out: Path) -> Path:
+    """Where the old folder waits while the new one takes its place (this process's)."""
+    return out.with_name(f".{out.name}.old-{os.getpid()}-{process_token()}")
 
 
-def _replaceable(out: Path, owns: tuple[str, ...]) -> bool:
-    """Whether ``out`` may be replaced whole: it is empty, carries :data:`MARKER`, or holds
-    every file of ``owns`` (the names that show a stage wrote it, before markers existed)."""
-    try:
-        if not any(out.iterdir()):
-            return True
-    except OSError:
-        return False
-    return (out / MARKER).is_file() or (bool(owns) and all((out / n).is_file() for n in owns))
+def _ours_whole(folder: Path) -> bool:
+    return folder.is_dir() and not folder.is_symlink() and written_files(folder) is not None \
+        and not foreign_files(folder)
+
+
+def _restore_aside(out: Path) -> None:
+    """A run killed between the two renames left the old folder aside: put it back (the
+    newest of ours, and only a folder that its manifest covers whole)."""
+    pattern = f".{out.name}.old-*"
+    candidates = sorted((p for p in out.parent.glob(pattern) if _ours_whole(p)),
+                        key=lambda p: p.stat().st_mtime)
+    if not out.exists() and candidates:
+        os.replace(candidates[-1], out)
 
 
 @contextlib.contextmanager
 def staged_dir(out: str | os.PathLike[str], owns: tuple[str, ...] = ()) -> Iterator[Path]:
     """Yield a temporary folder; on success it replaces ``out`` as a whole.
 
-    Only a folder that a stage wrote is replaced: an existing ``out`` must be empty, carry
-    :data:`MARKER` (every folder written here does) or hold all the files named in ``owns``;
-    any other folder (the user's own files) is refused, and nothing in it changes.
+    Only a folder of uavarm's is replaced: an existing ``out`` must be empty or hold nothing
+    but the files its manifest (:data:`MARKER`) lists; any other folder (the user's own files)
+    is refused, and nothing in it changes. The new folder's manifest lists what it holds.
 
-    The old folder is moved aside to ``.NAME.old``, the new one put in its place, then the old
-    one removed. A writer killed (SIGKILL) while it fills the temporary leaves ``out`` as it was
-    (the next run removes the stale temporary); one killed in the instant between the two
-    renames leaves the old folder at ``.NAME.old``, and the next run puts it back first.
+    The old folder is moved aside (``.NAME.old-PID-TOKEN``, this process's name), the new one
+    put in its place, then the old one removed. A writer killed (SIGKILL) while it fills the
+    temporary leaves ``out`` as it was (the next run removes the stale temporary); one killed
+    in the instant between the two renames leaves the old folder aside, and the next run puts
+    it back first. A folder beside ``out`` that is not of this kind is never touched.
 
     Raises
     ------
     OutputError
         When ``out`` is an existing file or a symbolic link (replacing it would write where it
-        points), a folder that no stage wrote, or its parent cannot be created or written.
+        points), a folder with files uavarm did not write, or its parent cannot be created or
+        written.
     """
     out = Path(out)
     if out.is_symlink():
         raise OutputError(f"{out}: is a symbolic link; give the folder it points to")
     if out.exists() and not out.is_dir():
         raise OutputError(f"{out}: is a file, not a folder")
-    if out.is_dir() and not _replaceable(out, owns):
-        raise OutputError(f"{out}: holds files that uavarm did not write; give a new or empty "
-                          f"folder (this one is left as it is)")
-    old = out.with_name(f".{out.name}.old")
+    if out.is_dir() and (foreign := foreign_files(out)):
+        raise _foreign_error(out, foreign)
+    old = _aside_name(out)
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
-        if not out.exists() and old.is_dir() and not old.is_symlink():
-            os.replace(old, out)  # a run killed between the renames: the old folder back
+        _restore_aside(out)
         remove_stale_temporaries(out)
         tmp = Path(tempfile.mkdtemp(prefix=temporary_prefix(out), dir=out.parent))
     except OSError as exc:
         raise OutputError(f"{out}: cannot write here ({exc.strerror})") from None
     try:
         yield tmp
-        (tmp / MARKER).write_text("uavarm output: the next run replaces this folder whole\n",
-                                  encoding="utf-8")
+        write_manifest(tmp)
         moved = False
         if out.exists():
-            shutil.rmtree(old, ignore_errors=True)
             os.replace(out, old)
             moved = True
         os.replace(tmp, out)
-        if moved:
+        if moved and _ours_whole(old):
             shutil.rmtree(old, ignore_errors=True)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)

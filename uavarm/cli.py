@@ -311,7 +311,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     if args.seeds is not None or args.backend != "local" or args.address is not None:
         raise UavarmError("--seeds, --backend and --address apply to --agent dqn (for the "
                           "table's seeds, uavarm sweep)")
-    from uavarm.artifacts import check_output_dir, dumps, output_path
+    from uavarm.artifacts import check_output_dir, dumps, output_path, record_outputs
     from uavarm.control.qlearning import (
         MdpSpec,
         TrainingInterrupted,
@@ -348,7 +348,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     progress = sys.stderr.isatty() and not args.json
     try:
         result = train(mdp, settings, seed, resume=resume, checkpoint_every=args.checkpoint_every,
-                       on_checkpoint=lambda st: save_checkpoint(ckpt, st), progress=progress)
+                       on_checkpoint=lambda st: _checkpointed(out, save_checkpoint(ckpt, st)),
+                       progress=progress)
     except TrainingInterrupted as exc:
         print(f"uavarm: interrupted after episode {exc.result.state.episode}; checkpoint "
               f"written to {ckpt}; continue with --resume", file=sys.stderr)
@@ -356,6 +357,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     report = evaluate(robot, base, mdp, result, t_build, substeps=spec.rollout_substeps,
                       feedback_hz=spec.tracking_frequency)
     paths = write_outputs(out, report)
+    record_outputs(out, paths.values())
     f = report.figures()
     if args.json:
         print(dumps(f))
@@ -388,6 +390,14 @@ def cmd_train(args: argparse.Namespace) -> int:
                   f"branches, which bounds every policy's RMSE (see the DP figures)")
         print(f"  wrote {paths['qtable']}, {paths['rollout']}, {paths['figures']}")
     return 0
+
+
+def _checkpointed(out: Path, ckpt: Path) -> None:
+    """A checkpoint written: listed in the output folder's manifest when it lies there."""
+    from uavarm.artifacts import record_outputs
+
+    if ckpt.resolve().parent == out.resolve():
+        record_outputs(out, [ckpt])
 
 
 def cmd_train_dqn(args: argparse.Namespace) -> int:

@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from uavarm.artifacts import record_outputs
 from uavarm.control.dqn import (
     _OBS_CLIP,
     AGENT_FILE,
@@ -152,6 +153,7 @@ def train_dqn(scenario, base, out: Path, settings: DqnSettings | None = None, se
     out.mkdir(parents=True, exist_ok=True)
     plan_csv = out / "plan.csv"
     _atomic(plan_csv, lambda p: base.to_csv(p))
+    record_outputs(out, [plan_csv])
     torch.set_num_threads(1)  # two threads on two busy cores ran a gradient step 7x slower
     makers = [_env_maker(scenario, str(plan_csv), s.conditions[i % len(s.conditions)], s)
               for i in range(s.n_envs)]
@@ -203,6 +205,7 @@ def train_dqn(scenario, base, out: Path, settings: DqnSettings | None = None, se
         _atomic(ck_buf, lambda p: model.save_replay_buffer(p))
         _write_json(ck_meta, {"meta": meta, "env_steps": steps, "curve": curve,
                               "train_seconds": spent + time.perf_counter() - began})
+        record_outputs(out, [ck, ck_buf, ck_meta])
 
     class _Hook(BaseCallback):
         def _on_step(self) -> bool:
@@ -248,6 +251,7 @@ def train_dqn(scenario, base, out: Path, settings: DqnSettings | None = None, se
     _write_json(out / META_FILE, meta)
     for p in (ck, ck_buf, ck_meta):
         p.unlink(missing_ok=True)
+    record_outputs(out, [out / AGENT_FILE, out / META_FILE])
     venv.close()
     return DqnRun(model=model, settings=s, seed=seed, env_steps=int(model.num_timesteps),
                   updates=int(model._n_updates), episodes=episodes, train_seconds=train_seconds,

@@ -169,14 +169,15 @@ SHIPPED_AGENTS = Path(__file__).resolve().parent.parent / "agents"
 
 
 def find_agent(robot: str, agents: str | os.PathLike | None = None) -> Path | None:
-    """The agent directory for robot ``robot`` (a variant's name or a URDF path): ``agents``
-    itself when it holds ``dqn.zip``, else ``agents/<stem>/``, else the shipped one; ``None``
-    when there is none."""
+    """The agent directory for robot ``robot`` (a variant's name or a URDF path): with
+    ``agents``, ``agents`` itself when it holds ``dqn.zip``, else ``agents/<stem>/``, and
+    nothing else (an agent asked for is never replaced by the shipped one); without it, the
+    shipped one. ``None`` when there is none."""
     stem = Path(str(robot)).stem
-    places = []
     if agents is not None:
-        places += [Path(agents), Path(agents) / stem]
-    places.append(SHIPPED_AGENTS / stem)
+        places = [Path(agents), Path(agents) / stem]
+    else:
+        places = [SHIPPED_AGENTS / stem]
     for d in places:
         if (d / AGENT_FILE).is_file() and (d / META_FILE).is_file():
             return d
