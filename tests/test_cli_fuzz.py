@@ -285,7 +285,10 @@ def run_case(verb: str, argv: list[str], files: dict[str, str],
         kind = " ".join(why.split()[:4])
         stats.setdefault("refusals", {})[kind] = stats.get("refusals", {}).get(kind, 0) + 1
     assert "Traceback" not in text, text
-    assert code in (0, 2), f"exit {code}: uavarm {' '.join(argv)}\n{text}"
+    assert code in (0, 2, 3), f"exit {code}: uavarm {' '.join(argv)}\n{text}"
+    if code == 3:  # a run that stopped early, and says so
+        said = out.getvalue()
+        assert verb == "track" and ("STOPPED at t" in said or '"completed": false' in said), said
     if code == 2:
         lines = text.strip().splitlines()
         assert len(lines) == 1, f"uavarm {' '.join(argv)}: {text}"

@@ -307,10 +307,10 @@ def test_a_run_stopped_at_once_says_so_first_and_scores_the_whole_target(tmp_pat
     sc = scenario(tmp_path, change)
     argv = ["track", sc, "--quiet", "--base-trajectory", str(PLAN_CSV), "--controller",
             "baseline"]
-    assert main(argv) == 0
+    assert main(argv) == 3  # ran, did not complete
     out = capsys.readouterr().out
     assert out.splitlines()[0].startswith("STOPPED at t = ")
-    assert main(argv + ["--json"]) == 0
+    assert main(argv + ["--json"]) == 3
     f = json.loads(capsys.readouterr().out)
     assert not f["completed"] and f["flown_fraction"] < 0.05 and f["target_s"] == 10.0
     assert 0.0 <= f["accuracy_pct"] <= 100.0 * f["flown_fraction"] + 1e-9

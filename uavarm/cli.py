@@ -29,6 +29,9 @@ from uavarm.studies.runner import StudyInterrupted
 
 EXIT_USAGE = 2
 
+#: The exit code of a run that stopped before the end of its task (its figures say where).
+EXIT_INCOMPLETE = 3
+
 #: What the CLI reports as one line and exit code 2: uavarm's errors and those of ``planners``
 #: (which knows nothing of uavarm), so that no error of the project reaches a user as a traceback.
 USER_ERRORS = (UavarmError, InvalidParameterError, TrajectoryLimitError, TrajectoryFileError,
@@ -641,7 +644,7 @@ def cmd_track(args: argparse.Namespace) -> int:
                 print(f"  ... {len(c['fallback_events']) - 3} more fallbacks")
         for e in f["events"][1:]:
             print(f"  also at t = {e['t']:.3f} s: {e['kind']}: {e['detail']}")
-    return 0
+    return 0 if f["completed"] else EXIT_INCOMPLETE
 
 
 def cmd_instability(args: argparse.Namespace) -> int:
@@ -1025,7 +1028,11 @@ def build_parser() -> argparse.ArgumentParser:
     p = _Parser(
         prog="uavarm",
         description="Plan and control an aerial manipulator (a planar quadrotor with an arm) "
-                    "from URDF to report. SI units throughout.")
+                    "from URDF to report. SI units throughout. Exit codes: 0 done; 1 a stage "
+                    "or a study's cell failed (named in the output); 2 bad input (one line on "
+                    "stderr, nothing written); 3 a closed-loop run stopped before the end of "
+                    "its task (track: the event is the first line); 130 interrupted (the "
+                    "checkpoint or study folder says how to resume).")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     r = sub.add_parser(
