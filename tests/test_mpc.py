@@ -456,6 +456,37 @@ def test_compiled_solver_equals_the_uncompiled_and_is_cached(default_robot, tmp_
     assert names[1].startswith("arm_mpc_quadrotor_2link_2j_")
 
 
+@pytest.mark.skipif(c_compiler() is None, reason="no C compiler")
+def test_a_tampered_or_shared_cache_is_never_loaded_from(default_robot, tmp_path):
+    """A library whose bytes are not those recorded when it was built is built again (and
+    the rebuilt one solves as the uncompiled problem); a cache folder that others can write is
+    not loaded from, nor written to."""
+    import os
+
+    base = _base(TARGET)
+    b = base.at(0.0)
+    q0 = default_robot.ik(TARGET.p[0], base=(b.x, b.z, b.pitch), branch="positive")
+    small = MpcSettings(horizon=3, integrator="midpoint", cache=str(tmp_path / "c"))
+    first = ArmMpc(default_robot, TARGET, base, replace(small, codegen="on"))
+    assert first.codegen_note.startswith("compiled"), first.codegen_note
+    (lib,) = (tmp_path / "c" / "mpc").glob("*.so")
+    assert (lib.parent / (lib.name + ".sha256")).is_file()
+    with open(lib, "r+b") as fh:  # someone else's code in its place
+        fh.seek(200)
+        fh.write(b"\x00tampered")
+    again = ArmMpc(default_robot, TARGET, base, replace(small, codegen="on"))
+    assert again.codegen_note.startswith("compiled"), again.codegen_note  # built anew
+    plain = ArmMpc(default_robot, TARGET, base, replace(small, codegen="off"))
+    np.testing.assert_allclose(again.step(0.0, q0, np.zeros(2)),
+                               plain.step(0.0, q0, np.zeros(2)), atol=1e-7)
+    shared = tmp_path / "shared"
+    shared.mkdir()
+    os.chmod(shared, 0o777)
+    mpc = ArmMpc(default_robot, TARGET, base, replace(small, codegen="on", cache=str(shared)))
+    assert mpc.compiled and "not cached" in mpc.codegen_note, mpc.codegen_note
+    assert not list(shared.rglob("*.so"))
+
+
 def test_prune_cache_keeps_the_most_recently_used(tmp_path):
     for i, name in enumerate(("a", "b", "c", "d")):
         lib = tmp_path / f"arm_mpc_{name}.so"

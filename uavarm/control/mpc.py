@@ -170,6 +170,7 @@ import math
 import os
 import re
 import shutil
+import stat
 import subprocess
 import tempfile
 import time
@@ -579,6 +580,7 @@ def prune_cache(folder: Path, keep: int) -> list[Path]:
             gone.append(lib)
         except OSError:  # removed meanwhile by another process
             pass
+        _digest_file(lib).unlink(missing_ok=True)
     return gone
 
 
@@ -608,11 +610,19 @@ def _compile(functions: list[ca.Function], robot: tuple[str, bytes], folder: Pat
     :func:`_robot_tag`); after a compile the folder keeps the ``keep`` most recently used
     libraries (:func:`prune_cache`).
 
+    A library is loaded from the cache only when the folder is this user's alone (no other
+    user can write it) and the library's bytes match the SHA-256 recorded beside it when it
+    was built (``NAME.so.sha256``); otherwise it is built again. In a folder that others can
+    write, the library is built in a private temporary folder and not cached.
+
     Returns (path of the library or None, a one-line note of what happened).
     """
     cc = c_compiler()
     if cc is None:
         return None, "no C compiler found: the SX virtual machine solves the MPC"
+    unsafe = _not_private(folder)
+    if unsafe:  # whoever can write the folder would choose the code this process runs
+        folder, keep = Path(tempfile.mkdtemp(prefix="uavarm-mpc-")), 0
     with tempfile.TemporaryDirectory() as tmp:
         cg = ca.CodeGenerator("arm_mpc_nlp.c", {})
         for f in functions:
@@ -623,7 +633,7 @@ def _compile(functions: list[ca.Function], robot: tuple[str, bytes], folder: Pat
         key = hashlib.sha256(text + " ".join(_CFLAGS).encode() + ca.__version__.encode()
                              + identity)
         lib = folder / f"arm_mpc_{tag}_{key.hexdigest()[:24]}.so"
-        if lib.exists():
+        if lib.exists() and _digest_matches(lib):
             try:
                 os.utime(lib)  # recently used: the pruning keeps it
             except OSError:
@@ -641,12 +651,56 @@ def _compile(functions: list[ca.Function], robot: tuple[str, bytes], folder: Pat
             lib.parent.mkdir(parents=True, exist_ok=True)
             part = lib.with_suffix(f".{os.getpid()}.part")
             shutil.copyfile(out, part)
+            digest = hashlib.sha256(part.read_bytes()).hexdigest()
+            sidecar = _digest_file(lib)
+            sidecar_part = sidecar.with_name(sidecar.name + f".{os.getpid()}.part")
+            sidecar_part.write_text(digest + "\n", encoding="ascii")
             os.replace(part, lib)  # atomic: a concurrent process sees all of it or nothing
+            os.replace(sidecar_part, sidecar)
         except OSError as exc:
             return None, f"cannot write the MPC cache {lib.parent} ({exc}): the SX virtual " \
                          f"machine solves it"
+        if unsafe:
+            return lib, (f"compiled {lib} in {time.perf_counter() - began:.1f} s, not cached: "
+                         f"the cache folder {unsafe}")
         prune_cache(folder, keep)
         return lib, f"compiled {lib} in {time.perf_counter() - began:.1f} s"
+
+
+def _digest_file(lib: Path) -> Path:
+    return lib.with_name(lib.name + ".sha256")
+
+
+def _digest_matches(lib: Path) -> bool:
+    """Whether ``lib``'s bytes are those whose SHA-256 was recorded when it was built."""
+    try:
+        want = _digest_file(lib).read_text(encoding="ascii").strip()
+        return hashlib.sha256(lib.read_bytes()).hexdigest() == want
+    except (OSError, UnicodeDecodeError):
+        return False
+
+
+def _not_private(folder: Path) -> str:
+    """Why ``folder`` (created for this user alone if missing) is not this user's alone, or
+    "" when it is: it exists, belongs to this user, and neither its group nor others may
+    write it."""
+    try:
+        folder.mkdir(mode=0o700, parents=True, exist_ok=True)
+        st = folder.stat()
+    except OSError as exc:
+        return f"{folder} cannot be made ({exc.strerror or exc})"
+    if hasattr(os, "getuid") and st.st_uid != os.getuid():
+        return f"{folder} belongs to another user"
+    if st.st_mode & 0o022:
+        return f"{folder} can be written by others (mode {st.st_mode & 0o777:o})"
+    for parent in folder.resolve().parents:  # one who may rename it could put another there
+        try:
+            mode = parent.stat().st_mode
+        except OSError:
+            continue
+        if mode & 0o022 and not mode & stat.S_ISVTX:
+            return f"{folder} lies in {parent}, which others can write (mode {mode & 0o777:o})"
+    return ""
 
 
 def _joint_rows(lbg: NDArray, ubg: NDArray, N: int, nx: int, n: int,
