@@ -424,3 +424,25 @@ def test_a_singular_arm_mass_matrix_is_a_model_error(default_robot):
     q[1] = 1.0
     with pytest.raises(ModelError, match="singular"):
         robot.arm_forward_dynamics(q, np.zeros(robot.nv), np.zeros(3), np.zeros(2))
+
+
+# --------------------------------------------------------------------------- sizes of values
+@pytest.mark.parametrize("text, pattern", [
+    ('name = "x"\na = ' + "[" * 50_000 + "]" * 50_000, "nested deeper than 16 levels"),
+    ('name = "x"\na = ' + "[" * 3_000 + "]" * 3_000, "nested deeper than 16 levels"),
+    ('name = "x"\n[target]\npoints = ' + "[" * 40 + "]" * 40, "nested deeper than 16 levels"),
+    ('name = "x"\nseed = ' + "9" * 5_000, "an integer of more than 4300 digits"),
+    ('name = "x"\nseed = ' + "9" * 4_000, "seed = <a number of 4000 digits> must be <="),
+])
+def test_toml_too_deep_or_too_long_is_one_line(tmp_path, capsys, text, pattern):
+    path = tmp_path / "s.toml"
+    path.write_text(text)
+    refused(capsys, ["plan", str(path), "--quiet"], pattern)
+    family = tmp_path / "f.toml"
+    family.write_text(text.replace('name = "x"\n', ""))
+    if "nested" in pattern:
+        refused(capsys, ["compare", "--family", str(family), "--quiet"], pattern)
+
+
+def test_a_scenario_argument_thousands_of_characters_long_is_one_line(capsys):
+    refused(capsys, ["plan", "x" * 5_000, "--quiet"], "5000 characters long")

@@ -172,3 +172,36 @@ def cache_root() -> Path:
 def codegen_turned_off() -> bool:
     """Whether ``$UAVARM_MPC_CODEGEN`` is ``off`` (the automatic MPC codegen then stays off)."""
     return os.environ.get("UAVARM_MPC_CODEGEN", "").lower() == "off"
+
+
+def read_toml(text: str, max_depth: int) -> dict:
+    """Parse TOML ``text`` whose tables and arrays nest at most ``max_depth`` deep.
+
+    Raises
+    ------
+    ValueError
+        One line: the parser's own error, an integer of more digits than Python converts, or
+        a nesting deeper than ``max_depth`` (also one too deep for the parser itself).
+    """
+    import tomllib
+
+    try:
+        raw = tomllib.loads(text)
+    except RecursionError:
+        raise ValueError(f"values nested deeper than {max_depth} levels") from None
+    except ValueError as exc:  # TOMLDecodeError, or an integer of over 4300 digits
+        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        if "integer string conversion" in first:
+            first = "an integer of more than 4300 digits"
+        raise ValueError(first) from None
+
+    def depth(v) -> int:
+        if isinstance(v, dict):
+            return 1 + max((depth(x) for x in v.values()), default=0)
+        if isinstance(v, list):
+            return 1 + max((depth(x) for x in v), default=0)
+        return 0
+
+    if depth(raw) > max_depth + 1:  # the document itself is one table
+        raise ValueError(f"values nested deeper than {max_depth} levels")
+    return raw

@@ -1351,8 +1351,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _one_line(exc: BaseException) -> str:
-    """The message of ``exc`` on one line (a message that spans lines is joined with "; ")."""
+    """The message of ``exc`` on one line (a message that spans lines is joined with "; "), a
+    number of more than 20 digits shown by its size, and the whole at most 2000 characters."""
+    import re
+
     text = "; ".join(part.strip() for part in str(exc).splitlines() if part.strip())
+    text = re.sub(r"\d{21,}", lambda m: f"<a number of {len(m.group())} digits>", text)
+    if len(text) > 2000:
+        text = text[:1990] + " [...]"
     return text or type(exc).__name__
 
 

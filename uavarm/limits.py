@@ -29,6 +29,8 @@ MAX_PLANNER_TIME = 3600.0  # [s] planning time limit (default: 30 s)
 MAX_URDF_LINKS = 1000  # [-] links (and joints) of a URDF (the shipped variants: under 10)
 MAX_INPUT_BYTES = 2**30  # [bytes] a file read as input: scenario, URDF, CSV, ULog
 MAX_SEED = 2**32 - 1  # [-] OMPL's and numpy's seeds are 32-bit
+MAX_TOML_DEPTH = 16  # [-] nesting of tables and arrays in a TOML input (the scenarios: 3)
+MAX_NAME_CHARS = 1024  # [characters] a scenario or robot named on the command line
 PITCH_LIMIT_BELOW = math.pi / 2  # [rad] a pitch limit must be below it (planners.VehicleLimits)
 
 #: [m] cell and [s] time step of the planner's proof grid (``planners.solvability.find_blocking``

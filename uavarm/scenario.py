@@ -11,13 +11,12 @@ from __future__ import annotations
 import itertools
 import math
 import os
-import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 from uavarm import limits as L
-from uavarm._io import input_problem, safe_stem, unsafe_name
+from uavarm._io import input_problem, read_toml, safe_stem, unsafe_name
 from uavarm.errors import ScenarioError, UavarmError
 
 SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
@@ -630,8 +629,8 @@ def parse_scenario(text: str, source: str = "<string>", base_dir: str | os.PathL
         target kind needs; the message names the file, the key and what is allowed.
     """
     try:
-        raw = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
+        raw = read_toml(text, L.MAX_TOML_DEPTH)
+    except ValueError as exc:
         raise ScenarioError(f"{source}: not valid TOML ({exc})") from None
     base = Path(base_dir) if base_dir is not None else Path.cwd()
     sections = set(SCHEMA) - {""}
@@ -823,6 +822,9 @@ def load_scenario(spec: str | os.PathLike[str] | None = None) -> Scenario:
     """
     spec = DEFAULT_SCENARIO if spec is None else spec
     s = str(spec)
+    if len(s) > L.MAX_NAME_CHARS:
+        raise ScenarioError(f"scenario {s[:40]!r}... is {len(s)} characters long; a file or "
+                            f"an embedded name has at most {L.MAX_NAME_CHARS}")
     embedded = embedded_scenarios()
     if s in embedded:
         path = embedded[s]

@@ -26,15 +26,14 @@ from __future__ import annotations
 import itertools
 import math
 import os
-import tomllib
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
-from uavarm._io import input_problem, unsafe_name
+from uavarm._io import input_problem, read_toml, unsafe_name
 from uavarm.disturbance import CONDITIONS
 from uavarm.errors import ScenarioError
-from uavarm.limits import MAX_INPUT_BYTES
+from uavarm.limits import MAX_INPUT_BYTES, MAX_TOML_DEPTH
 
 #: Scalar fields of VariantParameters a grid may vary, with their units.
 SCALAR_KEYS = {"mass_scale": "-", "body_mass": "kg", "mount_offset": "m", "rotor_arm": "m",
@@ -159,8 +158,8 @@ def load_family(path: str | os.PathLike[str]) -> FamilySpec:
     if why := input_problem(path, MAX_INPUT_BYTES):
         raise FamilyError(f"{path}: {why}")
     try:
-        raw = tomllib.loads(path.read_text(encoding="utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raw = read_toml(path.read_text(encoding="utf-8"), MAX_TOML_DEPTH)
+    except (ValueError, UnicodeDecodeError) as exc:
         raise FamilyError(f"{path}: not a TOML file: {exc}") from None
     for key in raw:
         if key not in TOP_KEYS:
