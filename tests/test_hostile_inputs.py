@@ -96,7 +96,10 @@ def test_100000_bins_are_refused(tmp_path, capsys, where):
         argv += ["--bins", "100000"]
     else:
         argv.insert(1, scenario(tmp_path, ("bins = 51", "bins = 100000")))
-    refused(capsys, argv, "100000 bins", "memory budget")
+    if where == "flag":  # the flag reaches the memory budget's check
+        refused(capsys, argv, "100000 bins", "memory budget")
+    else:  # the scenario key has its range
+        refused(capsys, argv, "[learning] bins = 100000 must be <= 1001")
     assert not (tmp_path / "o").exists()
 
 

@@ -118,3 +118,30 @@ def test_every_mpc_key_reaches_the_mpc_settings_under_its_own_name():
     sc = dataclasses.replace(sc, mpc=MpcSpec(**other))
     got = mpc_settings(sc, sc.build_target())
     assert {k: getattr(got, k) for k in other} == other
+
+
+def test_every_number_of_the_schema_has_a_range():
+    """No numeric key is unbounded above: 1e300 or 2**62 is refused in one line where it
+    enters, not met as an overflow, a NaN or a hang later."""
+    from uavarm.scenario import SCHEMA
+
+    open_ended = [f"[{s}] {k}" for s, keys in SCHEMA.items() for k, key in keys.items()
+                  if key.kind in ("int", "float") and key.maximum is None]
+    assert open_ended == []
+
+
+@pytest.mark.parametrize("section, key, value", [
+    ("learning", "tracking_frequency", "1e300"), ("learning", "episodes", str(2**62)),
+    ("learning", "rollout_substeps", "1000000000"), ("learning", "bins", "1000000"),
+    ("learning", "memory_budget_gib", "1e12"), ("disturbance", "position_noise", "1e300"),
+    ("disturbance", "gyro_noise", "1e300"),
+])
+def test_huge_numbers_are_refused_where_they_enter(tmp_path, section, key, value):
+    from uavarm.errors import ScenarioError
+    from uavarm.scenario import load_scenario
+
+    path = tmp_path / "s.toml"
+    path.write_text(f'name = "s"\n[target]\nkind = "line"\npoints = [[0.0, 2.4], [0.4, 2.5]]\n'
+                    f'duration = 1.0\ndt = 0.05\n[{section}]\n{key} = {value}\n')
+    with pytest.raises(ScenarioError, match=rf"\[{section}\] {key}|{key}.*must be <="):
+        load_scenario(path)

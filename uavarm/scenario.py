@@ -70,7 +70,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "duration": Key("float", 10.0, "time to traverse the target", "s", above=0.0,
                         maximum=L.MAX_DURATION),
         "dt": Key("float", 0.05, "control period of the arm, the target's sample period", "s",
-                  above=0.0),
+                  above=0.0, maximum=L.MAX_DURATION),
         "center": Key("point", None, "arc: centre (x, z)", "m", maximum=L.MAX_COORDINATE),
         "radius": Key("float", None, "arc: radius", "m", above=0.0, maximum=L.MAX_COORDINATE),
         "start_deg": Key("float", None, "arc: start angle from +x toward +z", "deg",
@@ -119,29 +119,30 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "time_limit": Key("float", 30.0, "safety limit on the planning time", "s", above=0.0,
                           maximum=L.MAX_PLANNER_TIME),
         "ttc_min": Key("float", 1.5, "a motion with a smaller time to collision is invalid", "s",
-                       minimum=0.0),
+                       minimum=0.0, maximum=L.MAX_TTC),
         "ttc_weight": Key("float", 1.0, "weight of the TTC risk integral in the cost", "m",
-                          minimum=0.0),
+                          minimum=0.0, maximum=L.MAX_WEIGHT),
         "ttc_ref": Key("float", 5.0, "times to collision above this carry no risk", "s",
-                       above=0.0),
+                       above=0.0, maximum=L.MAX_TTC),
         "uav_radius": Key("float", 0.45, "radius of the UAV disc (body and rotors)", "m",
                           above=0.0, maximum=L.MAX_COORDINATE),
         "vmax": Key("float", 1.0, "speed limit of the base", "m/s", above=0.0,
                     maximum=L.MAX_SPEED),
     },
     "learning": {
-        "episodes": Key("int", 15000, "Q-learning episodes", minimum=1),
+        "episodes": Key("int", 15000, "Q-learning episodes", minimum=1, maximum=L.MAX_EPISODES),
         "learning_rate": Key("float", 1.0, "Q-learning step size, in (0, 1] (the paper: 0.1)",
                              above=0.0, maximum=1.0),
         "discount": Key("float", 0.9, "discount factor, in [0, 1]", minimum=0.0, maximum=1.0),
         "bins": Key("int", 51, "angle bins per arm joint, spread evenly over its limits",
-                    minimum=2),
+                    minimum=2, maximum=L.MAX_BINS),
         "action_step": Key("int", 1, "bins a joint moves in one control period (actions "
-                           "-step, 0, +step per joint)", minimum=1),
+                           "-step, 0, +step per joint)", minimum=1, maximum=L.MAX_BINS),
         "reward_shape": Key("str", "exponential", "per-step reward of the EE-target distance d: "
                             "10 exp(-d/s), 10 exp(-d^2/2s^2) or 10 max(0, 1 - d/s)",
                             choices=("exponential", "gaussian", "linear")),
-        "reward_scale": Key("float", 0.1, "the scale s of the reward shape", "m", above=0.0),
+        "reward_scale": Key("float", 0.1, "the scale s of the reward shape", "m", above=0.0,
+                            maximum=L.MAX_COORDINATE),
         "epsilon_start": Key("float", 1.0, "exploration rate of the first episode, in [0, 1]",
                              minimum=0.0, maximum=1.0),
         "epsilon_end": Key("float", 0.01, "exploration rate of the last episode, in [0, 1]",
@@ -160,16 +161,17 @@ SCHEMA: dict[str, dict[str, Key]] = {
                          "for the remaining steps)", choices=("zero", "lookahead")),
         "eval_every": Key("int", None, "episodes between two evaluations of the greedy policy "
                           "without exploration (the learning curve); default: episodes / 100, "
-                          "rounded up", "episodes", minimum=1),
+                          "rounded up", "episodes", minimum=1, maximum=L.MAX_EPISODES),
         "rollout_substeps": Key("int", 20, "integration steps per control period when the "
-                                "torques are run through the dynamics", minimum=1),
+                                "torques are run through the dynamics", minimum=1,
+                                maximum=L.MAX_SUBSTEPS),
         "tracking_frequency": Key("float", 5.0, "natural frequency of the computed-torque "
                                   "feedback of the tracked dynamic rollout (0: none)", "Hz",
-                                  minimum=0.0),
+                                  minimum=0.0, maximum=L.MAX_LOOP_FREQUENCY),
         "memory_budget_gib": Key("float", 2.0, "largest memory the Q-learner's tables may take "
                                  "together (MDP, Q-table, DP optimum; they grow as bins^n x "
                                  "steps x 3^n); a run that needs more is refused with the bins "
-                                 "that would fit", "GiB", above=0.0),
+                                 "that would fit", "GiB", above=0.0, maximum=L.MAX_MEMORY_GIB),
     },
     "mpc": {
         "horizon": Key("int", 20, "MPC horizon in control periods", minimum=1,
@@ -192,18 +194,18 @@ SCHEMA: dict[str, dict[str, Key]] = {
                               maximum=1000.0),
         "wind_force": Key("point", [0.0, 0.0], "constant wind force on the body (x, z)", "N"),
         "gust_amplitude": Key("float", 0.0, "peak force of one gust (a 1 - cos pulse)", "N",
-                              minimum=0.0),
+                              minimum=0.0, maximum=L.MAX_FORCE),
         "gust_duration": Key("float", 1.0, "length of one gust", "s", above=0.0,
                              maximum=L.MAX_DURATION),
         "gust_rate": Key("float", 0.0, "mean gusts per second (Poisson; 0: none)", "1/s",
                          minimum=0.0, maximum=L.MAX_RATE),
         "position_noise": Key("float", 0.01, "standard deviation of a position measurement",
-                              "m", minimum=0.0),
+                              "m", minimum=0.0, maximum=L.MAX_COORDINATE),
         "attitude_noise": Key("float", 0.005, "standard deviation of a pitch measurement",
-                              "rad", minimum=0.0),
+                              "rad", minimum=0.0, maximum=L.MAX_ANGLE_NOISE),
         "gyro_noise": Key("float", 0.01, "standard deviation of a pitch-rate (gyroscope) "
                           "measurement, taken with each pitch measurement", "rad/s",
-                          minimum=0.0),
+                          minimum=0.0, maximum=L.MAX_RATE_NOISE),
         "position_rate": Key("float", 50.0, "position measurements per second; must divide "
                              "attitude_rate", "Hz", above=0.0, maximum=L.MAX_RATE),
         "attitude_rate": Key("float", 100.0, "pitch measurements per second, the pose "
@@ -237,7 +239,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
                         "period, in [0, 1) (0: dead-beat)", minimum=0.0, maximum=0.99),
         "arm_torque_rate": Key("float", 20.0, "largest change per second of the torque the "
                                "baseline and RL arm controllers command, per joint (0: no "
-                               "limit)", "N m/s", minimum=0.0),
+                               "limit)", "N m/s", minimum=0.0, maximum=L.MAX_TORQUE_RATE),
         "rl_smoothing": Key("int", 4, "half-width of the window smoothing the Q-policy's EE "
                             "path before the arm tracks it (0: the grid points themselves)",
                             "control periods", minimum=0, maximum=1000),
