@@ -77,7 +77,7 @@ from planners.validity import (  # noqa: F401 (the problem's types and rules, re
     Region,
     anchored,
     anchored_motion,
-    course_changes,
+    course_change_times,
     default_vehicle,
     evaluate_motion,
     evaluate_path,
@@ -391,7 +391,7 @@ def _solve(region, start, obstacles, settings, accept):
     box = region.offset_bounds if moving else region.bounds
     xmin, xmax, zmin, zmax = (float(v) for v in box)
     speed = max_obstacle_speed(obstacles)
-    changes = course_changes(obstacles)
+    changes = course_change_times(obstacles)
     r = settings.uav_radius
     cache: dict[tuple[float, ...], MotionEvaluation] = {}
     check = anchored_motion if moving else evaluate_motion

@@ -44,7 +44,7 @@ from planners.validity import (
     PlannerSettings,
     Region,
     anchored,
-    course_changes,
+    course_change_times,
     evaluate_motion,
     evaluate_path,
     max_obstacle_speed,
@@ -253,7 +253,7 @@ def find_witness(
                          indexing="ij")
     grid = np.column_stack([gu.ravel(), gw.ravel()])
     speed = max_obstacle_speed(obstacles)
-    changes = course_changes(obstacles)
+    changes = course_change_times(obstacles)
     reach = [(np.asarray(start, dtype=float).reshape(1, 2), np.array([-1]))]
     for k in range(n):
         ta, tb = float(times[k]), float(times[k + 1])

@@ -33,7 +33,7 @@ __all__ = [
     "Region",
     "anchored",
     "anchored_motion",
-    "course_changes",
+    "course_change_times",
     "default_vehicle",
     "evaluate_motion",
     "evaluate_path",
@@ -199,7 +199,7 @@ class MotionEvaluation:
     min_clearance: float  # [m] over the sub-steps (inf if not computed)
 
 
-def course_changes(obstacles: Sequence[Obstacle]) -> NDArray[np.float64]:
+def course_change_times(obstacles: Sequence[Obstacle]) -> NDArray[np.float64]:
     return np.unique([s[0] for obs in obstacles for s in obs.segments])
 
 
@@ -378,7 +378,7 @@ def evaluate_path(
     t = np.asarray(t, dtype=float)
     xz = np.asarray(xz, dtype=float)
     speed = max_obstacle_speed(obstacles)
-    changes = course_changes(obstacles)
+    changes = course_change_times(obstacles)
     length = risk = 0.0
     worst_ttc = worst_clear = math.inf
     reason = ""
