@@ -48,17 +48,16 @@ def test_a_variant_that_cannot_plan_flies_the_scenarios_plan(monkeypatch):
     assert "flies the quadrotor_2link plan" in format_comparison([res])
 
 
-def test_compare_exits_1_when_a_variant_fails(tmp_path, capsys):
-    """A URDF that does not load is a row of its own and the exit code says the study is
-    incomplete (not 0)."""
+def test_compare_refuses_a_urdf_that_does_not_load_before_any_cell(tmp_path, capsys):
+    """A robot given with --urdf that does not load is bad input: one line, exit 2, as in
+    every other verb (a variant that fails during the study is a row of its own, exit 1)."""
     from uavarm.cli import main
 
     bad = tmp_path / "broken.urdf"
     bad.write_text("<robot name='x'><link name='body'/></robot>")
-    assert main(["compare", "--urdf", str(bad), "--workers", "1", "--quiet"]) == 1
+    assert main(["compare", "--urdf", str(bad), "--workers", "1", "--quiet"]) == 2
     out, err = capsys.readouterr()
-    assert "broken" in out and "ModelError" in out
-    assert "1 of 1 variants failed: broken" in err
+    assert out == "" and len(err.strip().splitlines()) == 1 and "broken.urdf" in err
 
 
 def test_each_shipped_variant_has_its_task():

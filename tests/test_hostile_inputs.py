@@ -449,3 +449,14 @@ def test_toml_too_deep_or_too_long_is_one_line(tmp_path, capsys, text, pattern):
 
 def test_a_scenario_argument_thousands_of_characters_long_is_one_line(capsys):
     refused(capsys, ["plan", "x" * 5_000, "--quiet"], "5000 characters long")
+
+
+@pytest.mark.parametrize("verb", [["compare", "--quick"], ["report", "--quick"]])
+def test_a_robot_that_does_not_load_is_exit_2_in_compare_and_report(tmp_path, capsys, verb):
+    """As in every other verb (these two said exit 1 after failing each cell or stage)."""
+    bad = tmp_path / "bad.urdf"
+    bad.write_text('<robot name="x"><link name="a"/></robot>')
+    for urdf in ("/etc/passwd", str(bad)):
+        refused(capsys, [*verb, "--urdf", urdf, "--quiet", "--out", str(tmp_path / "o")],
+                urdf)
+        assert not (tmp_path / "o").exists()

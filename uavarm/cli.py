@@ -185,6 +185,7 @@ def cmd_report(args: argparse.Namespace) -> int:
     if args.full and args.quick:
         raise UavarmError("--full and --quick contradict each other: pass one")
     scenario = _scenario(args)
+    scenario.load_robot()  # a robot that does not load is bad input (exit 2), before any stage
     from uavarm.artifacts import output_path
 
     out = Path(args.out) if args.out else output_path(Path("docs") / "reports", scenario.name)
@@ -777,6 +778,9 @@ def cmd_compare(args: argparse.Namespace) -> int:
         urdfs = [find_urdf(u) for u in args.urdf] if args.urdf else \
             [urdf_dir() / f"{n}.urdf" for n in variant_names()]
         tasks = [(scenario, u) for u in urdfs]
+        for u in urdfs if args.urdf else ():  # a robot given that does not load: exit 2 now
+            replace(scenario, robot=str(u), uav=replace(scenario.uav, allow_no_hover=True)
+                    ).load_robot()
     else:  # every shipped variant on the embedded task made for it (else the default)
         tasks = [(replace(scenario_for_robot(n), lock=scenario.lock) if args.lock
                   else scenario_for_robot(n), urdf_dir() / f"{n}.urdf")
