@@ -84,3 +84,20 @@ def test_the_finest_bins_that_fit_are_the_ones_the_budget_error_names():
     assert any(getattr(table_sizes(3, best + 1, 201), part) > 2 * GIB
                for part in ("total_bytes", "learner_run_bytes", "dp_run_bytes"))
     assert bins_that_fit(2, 201, 2.0) > 51  # two joints: the default fits
+
+
+def test_compare_flies_the_robot_a_scenario_names_and_a_short_task_quick(tmp_path, capsys):
+    """A scenario that names its robot is compared on that robot alone (not every shipped
+    variant), and --quick on a task shorter than its 3 s runs the whole task."""
+    import json
+
+    from uavarm.cli import main
+
+    sc = tmp_path / "short.toml"
+    sc.write_text('name = "short"\nrobot = "quadrotor_2link"\n[target]\nkind = "line"\n'
+                  'points = [[0.0, 2.4], [0.4, 2.5]]\nduration = 2.0\ndt = 0.05\n')
+    assert main(["compare", str(sc), "--quick", "--workers", "1", "--quiet", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    rows = out["results"] if isinstance(out, dict) else out
+    assert {r["variant"] for r in rows} == {"quadrotor_2link"}
+    assert all(not r["error"] for r in rows)

@@ -760,6 +760,11 @@ def _replan_argument(p: argparse.ArgumentParser) -> None:
                         "(kept by a hash of the scenario, URDF, seed and versions)")
 
 
+def _quick_duration(tasks) -> float:
+    """The runs of ``--quick``: 3 s, or the shortest task's target if that is shorter."""
+    return min([3.0] + [float(sc.build_target().duration) for sc, _ in tasks])
+
+
 def cmd_compare(args: argparse.Namespace) -> int:
     from uavarm.artifacts import dumps
     from uavarm.experiments import format_comparison, run_comparison
@@ -775,8 +780,12 @@ def cmd_compare(args: argparse.Namespace) -> int:
         raise UavarmError(f"--seeds and --workers must be >= 1, got {args.seeds}, "
                           f"{args.workers}")
     if args.urdf or args.scenario is not None:  # one task for every robot given
-        urdfs = [find_urdf(u) for u in args.urdf] if args.urdf else \
-            [urdf_dir() / f"{n}.urdf" for n in variant_names()]
+        if args.urdf:
+            urdfs = [find_urdf(u) for u in args.urdf]
+        elif scenario.robot_given:  # the scenario's own robot
+            urdfs = [find_urdf(scenario.robot, relative_to=scenario.base_dir)]
+        else:
+            urdfs = [urdf_dir() / f"{n}.urdf" for n in variant_names()]
         tasks = [(scenario, u) for u in urdfs]
         for u in urdfs if args.urdf else ():  # a robot given that does not load: exit 2 now
             replace(scenario, robot=str(u), uav=replace(scenario.uav, allow_no_hover=True)
@@ -790,7 +799,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
     study = _study_options(args)
     results = run_comparison(tasks, seeds=args.seeds, workers=args.workers,
                              episodes=1500 if args.quick else None,
-                             duration=3.0 if args.quick else None,
+                             duration=_quick_duration(tasks) if args.quick else None,
                              say=lambda line: _say(args, line), replan=args.replan,
                              agents=args.agent, **study)
     if study["out"] is not None:
@@ -839,7 +848,8 @@ def _compare_family(args: argparse.Namespace) -> int:
     members = spec.members()
     agents = None if args.agent is None else str(Path(args.agent).resolve())
     cells = [CompareCell(scenario, m.name, scenario.seed + s, 1500 if args.quick else None,
-                         3.0 if args.quick else None, agents, args.replan, False,
+                         _quick_duration([(scenario, None)]) if args.quick else None, agents,
+                         args.replan, False,
                          urdf_text=m.urdf_text, conditions=spec.conditions)
              for m in members for s in range(args.seeds)]
     _say(args, f"family {spec.name}: {len(members)} variants x {args.seeds} seed(s) on "
@@ -1213,8 +1223,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     cp = sub.add_parser(
         "compare", help="RL vs MPC vs baseline vs DP optimum on every URDF variant",
-        description="Plan the scenario for each URDF variant (default: every file in urdf/), "
-                    "then run the Q-learner, the CasADi MPC, the computed-torque baseline and "
+        description="Plan the scenario for each URDF variant (--urdf; else the robot that "
+                    "a scenario file names; else every file in urdf/, each on the embedded "
+                    "task made for it, or on the scenario given), then run the Q-learner, the "
+                    "CasADi MPC, the computed-torque baseline and "
                     "the DP optimum of the MDP on the same base motion: prescribed base, free "
                     "base, heavy arm, gusts and a noisy pose estimate. Prints one table (means "
                     "over the seeds): RMSE, ADE, accuracy, max torque, control effort, compute "
@@ -1223,7 +1235,8 @@ def build_parser() -> argparse.ArgumentParser:
     cp.add_argument("scenario", nargs="?", default=None,
                     help="scenario file or embedded name (default: default)")
     cp.add_argument("--urdf", nargs="+", default=None, metavar="FILE",
-                    help="URDF files or shipped variant names (default: all in urdf/)")
+                    help="URDF files or shipped variant names (default: the scenario's robot "
+                         "when it names one, else all in urdf/)")
     cp.add_argument("--family", metavar="SPEC.toml",
                     help="a family of generated variants instead: a grid over the parameters "
                          "of 'uavarm urdf' (e.g. arm lengths x mass scales x mounts), a file or "

@@ -402,6 +402,7 @@ class Scenario:
     base_dir: Path = field(default_factory=Path.cwd)
     lock: tuple[tuple[str, float], ...] = ()  # (arm joint, angle [rad]) held fixed
     uav: UavSpec = field(default_factory=lambda: UavSpec())
+    robot_given: bool = False  # whether the file names its robot (else the default one)
 
     @property
     def embedded(self) -> bool:
@@ -691,6 +692,7 @@ def parse_scenario(text: str, source: str = "<string>", base_dir: str | os.PathL
         name=head["name"] if head["name"] is not None else safe_stem(default_name),
         description=head["description"],
         robot=head["robot"],
+        robot_given="robot" in raw,
         lock=head["lock"] or (),
         uav=UavSpec(**_section(source, "uav", raw.get("uav", {}))),
         seed=head["seed"],
