@@ -460,3 +460,21 @@ def test_a_robot_that_does_not_load_is_exit_2_in_compare_and_report(tmp_path, ca
         refused(capsys, [*verb, "--urdf", urdf, "--quiet", "--out", str(tmp_path / "o")],
                 urdf)
         assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("flags", [["--episodes", "5"], ["--bins", "11"],
+                                   ["--episodes", "5", "--bins", "11"]])
+def test_table_options_for_another_controller_are_refused_not_ignored(capsys, flags):
+    refused(capsys, ["track", "--controller", "mpc", "--base-trajectory", str(PLAN_CSV),
+                     "--quiet", *flags], "apply to --controller rl")
+
+
+def test_track_takes_bins_for_the_table(capsys):
+    import json
+
+    argv = ["track", "--controller", "rl", "--base-trajectory", str(PLAN_CSV), "--episodes",
+            "300", "--bins", "11", "--quiet", "--json"]
+    assert main(argv) == 0
+    f = json.loads(capsys.readouterr().out)
+    assert f["training"]["bins"] == 11
+    refused(capsys, argv[:-2] + ["--bins", "1", "--quiet"], "--bins")

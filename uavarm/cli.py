@@ -570,6 +570,8 @@ def _track_inputs(args: argparse.Namespace):
                                      ("base_control", args.base_control)) if v is not None}
     if sim_changes:
         scenario = replace(scenario, simulation=replace(sim, **sim_changes))
+    if args.bins is not None:
+        scenario = replace(scenario, learning=replace(scenario.learning, bins=args.bins))
     log = args.base_trajectory is not None and Path(args.base_trajectory).suffix.lower() == ".ulg"
     for flag, value in (("--log-start", args.log_start), ("--log-heading", args.log_heading)):
         if value is not None and not log:
@@ -597,6 +599,11 @@ def cmd_track(args: argparse.Namespace) -> int:
     from uavarm.disturbance import Disturbance
     from uavarm.experiments import track_scenario
 
+    idle = [f for f, v in (("--episodes", args.episodes), ("--bins", args.bins))
+            if v is not None]
+    if idle and args.controller != "rl":
+        raise UavarmError(f"{' and '.join(idle)} apply to --controller rl (the table), not "
+                          f"{args.controller}")
     out = _run_out(args)
     scenario, robot, base, source = _track_inputs(args)
     _say(args, f"closed loop of {scenario.name} with the {args.controller} arm controller ...")
@@ -743,6 +750,9 @@ def _track_arguments(p: argparse.ArgumentParser) -> None:
                    help="override [simulation]")
     p.add_argument("--seed", type=_seed, help="seed (default: the scenario's)")
     p.add_argument("--episodes", type=_episodes, metavar="N", help="Q-learning episodes for rl")
+    p.add_argument("--bins", type=_bounded_int(2, limits.MAX_BINS), metavar="B",
+                   help="angle bins per joint of rl's table (override [learning] bins; a 3- or "
+                        "4-joint arm needs fewer than the default 51 to fit the memory budget)")
     p.add_argument("--out", metavar="DIR",
                    help="write the run into DIR: every base-rate sample (state, estimate, plan, "
                         "arm angles and rates, torques, thrusts, wind, EE, target) as CSV, the "
