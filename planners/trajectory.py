@@ -12,6 +12,7 @@ Units: metres, seconds, radians, kilograms, newtons. Frame: world x forward, z u
 
 from __future__ import annotations
 
+import array
 import csv
 import math
 import os
@@ -349,6 +350,49 @@ class BaseTrajectory:
         _atomic_write_text(path, "\n".join(lines) + "\n")
         return path
 
+    @staticmethod
+    def _read_columns(path: Path, reader) -> dict[str, array.array]:
+        """The wanted channels of a CSV ``reader``, checked row by row (see :meth:`from_csv`)."""
+        header_row = next(reader, None)
+        if header_row is None:
+            raise TrajectoryFileError(f"{path}: empty file, expected a header t,x,z,pitch")
+        header = [h.strip() for h in header_row]
+        missing = [c for c in _REQUIRED_COLUMNS if c not in header]
+        if missing:
+            raise TrajectoryFileError(
+                f"{path}: line 1: header lacks column(s) {', '.join(missing)} "
+                f"(found {', '.join(header) or 'nothing'})"
+            )
+        wanted = [(c, header.index(c)) for c in _CHANNELS if c in header]
+        cols = {c: array.array("d") for c, _ in wanted}
+        t_col = cols["t"]
+        for lineno, row in enumerate(reader, start=2):
+            if not row or all(not cell.strip() for cell in row):
+                continue
+            if len(row) != len(header):
+                raise TrajectoryFileError(
+                    f"{path}: line {lineno}: {len(row)} fields, the header has {len(header)}"
+                )
+            for c, k in wanted:
+                cell = row[k].strip()
+                try:
+                    value = float(cell)
+                except ValueError:
+                    raise TrajectoryFileError(
+                        f"{path}: line {lineno}, column {c!r}: {cell!r} is not a number"
+                    ) from None
+                if not math.isfinite(value):
+                    raise TrajectoryFileError(
+                        f"{path}: line {lineno}, column {c!r}: {cell!r} is not finite"
+                    )
+                if c == "t" and t_col and value <= t_col[-1]:
+                    raise TrajectoryFileError(
+                        f"{path}: line {lineno}, column 't': {value} does not increase "
+                        f"(previous {t_col[-1]})"
+                    )
+                cols[c].append(value)
+        return cols
+
     @classmethod
     def from_csv(cls, path: str | os.PathLike) -> BaseTrajectory:
         """Read a trajectory from CSV.
@@ -363,51 +407,17 @@ class BaseTrajectory:
             One line naming the file, and the line and column at fault.
         """
         path = Path(path)
+        # streamed row by row into one array of doubles per column: the memory is about the
+        # numbers' 8 bytes each, less than the text they come from
         try:
             with path.open(newline="") as fh:
-                rows = list(csv.reader(fh))
+                cols = cls._read_columns(path, csv.reader(fh))
         except (OSError, UnicodeDecodeError) as exc:
             raise TrajectoryFileError(f"{path}: cannot read: {exc}") from exc
-        if not rows:
-            raise TrajectoryFileError(f"{path}: empty file, expected a header t,x,z,pitch")
-        header = [h.strip() for h in rows[0]]
-        missing = [c for c in _REQUIRED_COLUMNS if c not in header]
-        if missing:
-            raise TrajectoryFileError(
-                f"{path}: line 1: header lacks column(s) {', '.join(missing)} "
-                f"(found {', '.join(header) or 'nothing'})"
-            )
-        wanted = [c for c in _CHANNELS if c in header]
-        cols = {c: [] for c in wanted}
-        for lineno, row in enumerate(rows[1:], start=2):
-            if not row or all(not cell.strip() for cell in row):
-                continue
-            if len(row) != len(header):
-                raise TrajectoryFileError(
-                    f"{path}: line {lineno}: {len(row)} fields, the header has {len(header)}"
-                )
-            for c in wanted:
-                cell = row[header.index(c)].strip()
-                try:
-                    value = float(cell)
-                except ValueError:
-                    raise TrajectoryFileError(
-                        f"{path}: line {lineno}, column {c!r}: {cell!r} is not a number"
-                    ) from None
-                if not math.isfinite(value):
-                    raise TrajectoryFileError(
-                        f"{path}: line {lineno}, column {c!r}: {cell!r} is not finite"
-                    )
-                if c == "t" and cols["t"] and value <= cols["t"][-1]:
-                    raise TrajectoryFileError(
-                        f"{path}: line {lineno}, column 't': {value} does not increase "
-                        f"(previous {cols['t'][-1]})"
-                    )
-                cols[c].append(value)
         if len(cols["t"]) < 2:
             raise TrajectoryFileError(f"{path}: needs at least 2 data rows, got {len(cols['t'])}")
-        arr = {c: np.asarray(v) for c, v in cols.items()}
-        if len(wanted) < len(_CHANNELS):
+        arr = {c: np.frombuffer(v, dtype=np.float64).copy() for c, v in cols.items()}
+        if len(arr) < len(_CHANNELS):
             t = arr["t"]
             arr["xd"] = np.gradient(arr["x"], t)
             arr["zd"] = np.gradient(arr["z"], t)

@@ -189,3 +189,23 @@ def test_ends_are_level_and_unaccelerated():
     for k in (0, -1):
         for name in ("xd", "zd", "xdd", "zdd", "pitch", "pitchd"):
             assert abs(getattr(traj, name)[k]) < 1e-9, (k, name)
+
+
+def test_a_large_csv_is_read_within_four_times_its_size_of_memory(tmp_path):
+    """The file is streamed into one array per column (a 300 MB file once took 22x its size)."""
+    import tracemalloc
+
+    n = 200_000
+    t = np.arange(n) * 0.005
+    data = np.column_stack([t, np.sin(t), 2.0 + np.cos(t), 0.01 * np.sin(3 * t)])
+    path = tmp_path / "big.csv"
+    np.savetxt(path, data, delimiter=",", header="t,x,z,pitch", comments="", fmt="%.12g")
+    size = path.stat().st_size
+    tracemalloc.start()
+    try:
+        traj = BaseTrajectory.from_csv(path)
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert traj.t.size == n and traj.x[1] == pytest.approx(np.sin(0.005))
+    assert peak < 4 * size, (peak / size, size)
