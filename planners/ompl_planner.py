@@ -99,6 +99,21 @@ __all__ = [
 ]
 
 @dataclass(frozen=True, eq=False)
+class SearchResult:
+    """What one search (:func:`_plan_here`) hands back, before smoothing: plain arrays and
+    numbers, so that it crosses a process boundary with ``isolate``."""
+
+    t: NDArray[np.float64]  # [s] waypoint times (M,)
+    xz: NDArray[np.float64]  # [m] waypoints (M, 2)
+    status: str  # OMPL's planner status
+    iterations: int  # planner iterations run, over the trees grown
+    solve_time: float  # [s] wall time of the OMPL search
+    seeded: bool  # whether OMPL's seed generator was re-seeded with the seed
+    report: PathReport  # the dense re-check of the waypoint path
+    attempt: int  # the tree it came from (0-based)
+
+
+@dataclass(frozen=True, eq=False)
 class PlanResult:
     """A planned base path and its figures of merit."""
 
@@ -193,7 +208,7 @@ def plan(
             return _finish(search, region, obstacles, settings, vehicle)
         except SmoothingError as exc:
             problems.append(exc)
-            skip = search[-1] + 1
+            skip = search.attempt + 1
             if skip >= settings.attempts:
                 raise _unsmoothable(problems, settings) from None
 
@@ -226,7 +241,7 @@ def _why_no_path(message: str, region, start, obstacles, settings: PlannerSettin
 NARROW_SHARE = 0.02
 
 
-def _search(args: tuple) -> tuple:
+def _search(args: tuple) -> SearchResult:
     """:func:`_plan_here` in this process, or with ``isolate`` in a fresh spawned process."""
     settings = args[3]
     if not settings.isolate:
@@ -297,7 +312,7 @@ def _plan_here(
     obstacles: tuple[Obstacle, ...],
     settings: PlannerSettings,
     skip: int = 0,
-) -> tuple:
+) -> SearchResult:
     """Search in this process, OMPL re-seeded first (the caller holds ``_OMPL_LOCK``): the raw
     waypoint path, OMPL's status, iterations, solve time, whether the seed took, the
     dense re-check and the attempt it came from. A searched path that fails the re-check counts
@@ -339,31 +354,31 @@ def _plan_here(
     raw_t, raw_xz, status, iterations, solve_time, (attempt, report) = _solve(
         region, start, obstacles, settings, accept
     )
-    return raw_t, raw_xz, status, iterations, solve_time, seeded, report, attempt
+    return SearchResult(raw_t, raw_xz, status, iterations, solve_time, seeded, report, attempt)
 
 
-def _finish(search, region, obstacles, settings, vehicle) -> PlanResult:
+def _finish(search: SearchResult, region, obstacles, settings, vehicle) -> PlanResult:
     """Smooth the searched path and assemble the result (SmoothingError if it cannot be
     smoothed into a flyable trajectory)."""
-    raw_t, raw_xz, status, iterations, solve_time, seeded, report, _ = search
+    report = search.report
     traj, traj_clear, traj_margin, traj_problem = _smooth(
-        raw_t, raw_xz, region, obstacles, settings, vehicle
+        search.t, search.xz, region, obstacles, settings, vehicle
     )
     return PlanResult(
-        t=raw_t,
-        x=raw_xz[:, 0].copy(),
-        z=raw_xz[:, 1].copy(),
-        status=status,
+        t=search.t,
+        x=search.xz[:, 0].copy(),
+        z=search.xz[:, 1].copy(),
+        status=search.status,
         cost=report.cost,
         length=report.length,
         min_ttc=report.min_ttc,
         min_clearance=report.min_clearance,
         min_margin=report.min_margin,
-        solve_time=solve_time,
-        iterations=iterations,
+        solve_time=search.solve_time,
+        iterations=search.iterations,
         algorithm=settings.algorithm,
         seed=settings.seed,
-        seeded=seeded,
+        seeded=search.seeded,
         trajectory=traj,
         trajectory_min_clearance=traj_clear,
         trajectory_min_margin=traj_margin,
