@@ -252,3 +252,24 @@ def test_an_agent_asked_for_that_is_not_there_is_an_error_not_the_shipped_one(wh
                  "--base-trajectory", str(PLAN), "--quiet"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "no trained dqn agent" in err[0] and path in err[0]
+
+
+def test_a_checkpoint_not_written_here_by_this_user_is_never_unpickled(default, tmp_path,
+                                                                       monkeypatch):
+    """A resume unpickles the checkpoint and its replay buffer: only bytes whose digest this
+    user's uavarm recorded at that very path are loaded. A folder copied from elsewhere, or a
+    checkpoint changed after it was written, is refused in one line."""
+    import shutil
+
+    monkeypatch.setenv("UAVARM_CACHE", str(tmp_path / "cache"))
+    sc, base = default
+    s = DqnSettings(**TINY)
+    with pytest.raises(TrainingInterrupted):
+        train_dqn(sc, base, tmp_path / "c", s, seed=3, eval_seeds=(), stop_at=150)
+    shutil.copytree(tmp_path / "c", tmp_path / "copied")  # as if handed over by someone
+    with pytest.raises(UavarmError, match="not a checkpoint that uavarm wrote here"):
+        train_dqn(sc, base, tmp_path / "copied", s, seed=3, eval_seeds=(), resume=True)
+    buf = tmp_path / "c" / "checkpoint_buffer.pkl"
+    buf.write_bytes(buf.read_bytes() + b"\x00")  # changed after it was written
+    with pytest.raises(UavarmError, match="checkpoint_buffer.pkl: not a checkpoint"):
+        train_dqn(sc, base, tmp_path / "c", s, seed=3, eval_seeds=(), resume=True)

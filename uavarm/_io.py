@@ -205,3 +205,40 @@ def read_toml(text: str, max_depth: int) -> dict:
     if depth(raw) > max_depth + 1:  # the document itself is one table
         raise ValueError(f"values nested deeper than {max_depth} levels")
     return raw
+
+
+# ------------------------------------------------------------------ files this user's uavarm wrote
+def _written_record(path: str | os.PathLike[str]) -> Path:
+    import hashlib
+
+    key = hashlib.sha256(str(Path(path).resolve()).encode()).hexdigest()[:32]
+    return cache_root() / "written" / f"{key}.sha256"
+
+
+def record_written(path: str | os.PathLike[str]) -> None:
+    """Record, in this user's cache, the SHA-256 of the file ``path`` as written here now.
+
+    For files that are later loaded in a way that can run code (a pickled checkpoint): only
+    one whose bytes this user's uavarm recorded at this very path is loaded again
+    (:func:`written_here`). A record that cannot be written leaves the file unloadable, never
+    trusted."""
+    import hashlib
+
+    rec = _written_record(path)
+    try:
+        rec.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
+        digest = hashlib.sha256(Path(path).read_bytes()).hexdigest()
+        write_text_atomic(rec, digest + "\n")
+    except OSError:
+        pass
+
+
+def written_here(path: str | os.PathLike[str]) -> bool:
+    """Whether ``path`` holds the bytes that :func:`record_written` recorded for it."""
+    import hashlib
+
+    try:
+        want = _written_record(path).read_text(encoding="ascii").strip()
+        return hashlib.sha256(Path(path).read_bytes()).hexdigest() == want
+    except (OSError, UnicodeDecodeError):
+        return False

@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from uavarm._io import cache_root, record_written, written_here
 from uavarm.artifacts import record_outputs
 from uavarm.control.dqn import (
     _OBS_CLIP,
@@ -176,6 +177,14 @@ def train_dqn(scenario, base, out: Path, settings: DqnSettings | None = None, se
                 raise UavarmError(f"{ck}: the checkpoint's {key} ({state['meta'].get(key)!r}) "
                                   f"does not match this run's ({meta[key]!r}); use --force to "
                                   f"start over")
+        # the checkpoint and its replay buffer are pickles: loading one runs what it holds, so
+        # only the bytes this user's uavarm recorded writing at this very path are loaded
+        untrusted = [p for p in (ck, ck_buf) if p.exists() and not written_here(p)]
+        if untrusted:
+            raise UavarmError(f"{untrusted[0]}: not a checkpoint that uavarm wrote here for "
+                              f"this user (no matching record in {cache_root() / 'written'}); "
+                              f"resuming would unpickle it, so it is refused; use --force to "
+                              f"start over")
         model = DQN.load(ck, env=venv, device="cpu")
         if ck_buf.exists():
             model.load_replay_buffer(ck_buf)
@@ -206,6 +215,8 @@ def train_dqn(scenario, base, out: Path, settings: DqnSettings | None = None, se
         _write_json(ck_meta, {"meta": meta, "env_steps": steps, "curve": curve,
                               "train_seconds": spent + time.perf_counter() - began})
         record_outputs(out, [ck, ck_buf, ck_meta])
+        for p in (ck, ck_buf):
+            record_written(p)
 
     class _Hook(BaseCallback):
         def _on_step(self) -> bool:
