@@ -94,3 +94,16 @@ def test_a_path_that_cannot_be_smoothed_says_which_limit_and_what_to_change(monk
     message = _failure(LINE + QUICK.replace("300", "1000"))
     assert re.fullmatch(rf"smoothing infeasible: made up {kind} \(1 searched path\(s\) tried, "
                         rf"RRTstar, seed 0\); {remedy}.*", message), message
+
+
+def test_a_one_joint_arm_is_refused_by_the_planner_with_its_reason(tmp_path, capsys):
+    """Its workspace is a circle: the planner says so and what to do instead (exit 2)."""
+    from uavarm.cli import main
+
+    urdf = tmp_path / "one.urdf"
+    assert main(["urdf", str(urdf), "--link-lengths", "0.5", "--link-masses", "0.3"]) == 0
+    capsys.readouterr()
+    assert main(["plan", "--urdf", str(urdf), "--quiet", "--out", str(tmp_path / "p")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "a 1-joint arm reaches only the circle of radius 0.500 m" in err[0]
+    assert "--base-trajectory" in err[0]

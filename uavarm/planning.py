@@ -74,6 +74,12 @@ def _empty_region(scenario: Scenario, robot: AerialManipulator, exc: UavarmError
     """One line for a feasible region that has no room: when, why, and what to change."""
     text = str(exc).removeprefix("feasible region: ")
     r = scenario.region
+    if robot.n_arm == 1:  # its workspace is a circle: no room for a base path to wander in
+        return (f"empty region: a 1-joint arm reaches only the circle of radius "
+                f"{robot.reach:.3f} m about its shoulder, so the base would have to follow the "
+                f"target on a curve with no margin, which a sampling planner cannot plan; fly "
+                f"a base trajectory you give (--base-trajectory CSV or PX4 log) or an arm of 2 "
+                f"or more joints")
     if "leaves nothing" in text or "hover moment" in text:
         from uavarm.feasible import ArmWorkspace
 
