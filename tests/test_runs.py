@@ -185,3 +185,19 @@ def test_track_out_writes_the_run(tmp_path, capsys):
     assert main(["track", "--controller", "baseline", "--base-trajectory",
                  str(DATA / "default_plan.csv"), "--out", str(mine), "--quiet"]) == 2
     assert (mine / "notes.txt").read_text() == "keep"
+
+
+def test_an_mpc_runs_video_label_names_the_controller_not_its_solver_figures(tmp_path,
+                                                                             capsys):
+    """A track run's JSON holds the MPC's solver figures under "controller" (a dict); the
+    video's label is the controller's name."""
+    from uavarm.cli import main
+
+    out = tmp_path / "mpc"
+    assert main(["track", "--controller", "mpc", "--base-trajectory",
+                 str(Path(__file__).parent / "data" / "default_plan.csv"), "--out", str(out),
+                 "--quiet"]) == 0
+    capsys.readouterr()
+    run = load_run(out / "run.csv")
+    assert isinstance(run.meta.get("controller"), dict)  # the solver's figures
+    assert run.label == "mpc"

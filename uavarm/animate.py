@@ -65,7 +65,11 @@ class RecordedRun:
         m, f = self.meta, self.meta.get("figures", {})
         if "case" in m:
             return m["case"].replace("_", " ")
-        parts = [m.get("controller") or f.get("arm_controller", "?")]
+        # "controller" is the report's name of the run's controller; a track run's meta holds
+        # the MPC's solver figures under that key (a dict), which is no label
+        named = m.get("controller")
+        parts = [named if isinstance(named, str) and named else
+                 m.get("arm_controller") or f.get("arm_controller", "?")]
         if m.get("condition"):
             parts.append(m["condition"])
         elif f.get("arm_mass_scale", 1.0) != 1.0:
