@@ -119,3 +119,15 @@ def test_a_training_folder_lists_what_it_wrote_and_takes_the_next_run(tmp_path, 
     assert written_files(out) >= {"figures.json", "rollout.csv", "qtable.npz"}
     assert main(argv) == 0  # the same folder again: it holds nothing but uavarm's files
     capsys.readouterr()
+
+
+def test_a_large_folder_given_by_mistake_is_refused_without_reading_all_of_it(tmp_path):
+    from uavarm.artifacts import check_output_dir, foreign_files
+
+    big = tmp_path / "home"
+    for k in range(300):
+        (big / f"d{k}").mkdir(parents=True)
+        (big / f"d{k}" / "f.txt").write_text("mine")
+    assert len(foreign_files(big, limit=2)) == 2 and len(foreign_files(big)) == 300
+    with pytest.raises(Exception, match=r"did not write \('.*' and more\)"):
+        check_output_dir(big)

@@ -9,11 +9,13 @@ temporary that the next write of ``NAME`` recognises as stale (its process is go
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import os
 import re
 import secrets
 import shutil
 import tempfile
+import tomllib
 from collections.abc import Iterator
 from pathlib import Path
 from typing import IO
@@ -183,8 +185,6 @@ def read_toml(text: str, max_depth: int) -> dict:
         One line: the parser's own error, an integer of more digits than Python converts, or
         a nesting deeper than ``max_depth`` (also one too deep for the parser itself).
     """
-    import tomllib
-
     try:
         raw = tomllib.loads(text)
     except RecursionError:
@@ -209,8 +209,6 @@ def read_toml(text: str, max_depth: int) -> dict:
 
 # ------------------------------------------------------------------ files this user's uavarm wrote
 def _written_record(path: str | os.PathLike[str]) -> Path:
-    import hashlib
-
     key = hashlib.sha256(str(Path(path).resolve()).encode()).hexdigest()[:32]
     return cache_root() / "written" / f"{key}.sha256"
 
@@ -222,8 +220,6 @@ def record_written(path: str | os.PathLike[str]) -> None:
     one whose bytes this user's uavarm recorded at this very path is loaded again
     (:func:`written_here`). A record that cannot be written leaves the file unloadable, never
     trusted."""
-    import hashlib
-
     rec = _written_record(path)
     try:
         rec.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
@@ -235,8 +231,6 @@ def record_written(path: str | os.PathLike[str]) -> None:
 
 def written_here(path: str | os.PathLike[str]) -> bool:
     """Whether ``path`` holds the bytes that :func:`record_written` recorded for it."""
-    import hashlib
-
     try:
         want = _written_record(path).read_text(encoding="ascii").strip()
         return hashlib.sha256(Path(path).read_bytes()).hexdigest() == want

@@ -70,8 +70,6 @@ def inside(path: str | os.PathLike[str], root: str | os.PathLike[str]) -> Path:
 #: replaces those files and no others: a folder with any file the manifest does not list is
 #: refused whole, and nothing in it changes.
 MARKER = ".uavarm-output"
-#: What a stage's folder holds (kept for the callers that name them; the manifest decides).
-PLAN_FILES = ("plan.json", "trajectory.csv")
 
 
 def written_files(folder: str | os.PathLike[str]) -> set[str] | None:
@@ -89,22 +87,31 @@ def written_files(folder: str | os.PathLike[str]) -> set[str] | None:
     return set(files)
 
 
-def _contents(folder: Path) -> set[str]:
+def _walk(folder: Path) -> Iterator[str]:
     """Every file below ``folder`` (links count as files and are not followed), relative."""
-    out = set()
     for root, dirs, files in os.walk(folder, followlinks=False):
         rel = Path(root).relative_to(folder)
-        out |= {(rel / f).as_posix() for f in files}
-        out |= {(rel / d).as_posix() for d in dirs if (Path(root) / d).is_symlink()}
-    return out
+        yield from ((rel / f).as_posix() for f in files)
+        yield from ((rel / d).as_posix() for d in dirs if (Path(root) / d).is_symlink())
 
 
-def foreign_files(folder: str | os.PathLike[str]) -> list[str]:
+def _contents(folder: Path) -> set[str]:
+    return set(_walk(folder))
+
+
+def foreign_files(folder: str | os.PathLike[str], limit: int | None = None) -> list[str]:
     """The files in ``folder`` that uavarm did not write (not in its manifest; every file but
-    the manifest where there is none), sorted."""
+    the manifest where there is none), in the order found; with ``limit``, the walk stops once
+    that many are found (a folder the user named by mistake may be large)."""
     folder = Path(folder)
-    listed = written_files(folder) or set()
-    return sorted(_contents(folder) - listed - {MARKER})
+    listed = (written_files(folder) or set()) | {MARKER}
+    found = []
+    for name in _walk(folder):
+        if name not in listed:
+            found.append(name)
+            if limit is not None and len(found) >= limit:
+                break
+    return found
 
 
 def write_manifest(folder: str | os.PathLike[str], files: set[str] | None = None) -> Path:
@@ -125,7 +132,7 @@ def record_outputs(folder: str | os.PathLike[str], paths) -> Path:
 
 
 def _foreign_error(out: Path, foreign: list[str]) -> OutputError:
-    more = f" and {len(foreign) - 1} more" if len(foreign) > 1 else ""
+    more = " and more" if len(foreign) > 1 else ""
     if not (out / MARKER).exists():
         why = " (it has no manifest of uavarm's files)"
     elif written_files(out) is None:
@@ -137,7 +144,7 @@ def _foreign_error(out: Path, foreign: list[str]) -> OutputError:
                        f"{why}; give a new or empty folder (nothing here was changed)")
 
 
-def check_output_dir(out: str | os.PathLike[str], owns: tuple[str, ...] | None = None) -> Path:
+def check_output_dir(out: str | os.PathLike[str]) -> Path:
     """Fail early (before any work) when ``out`` cannot become a folder of uavarm's.
 
     Raises
@@ -145,15 +152,14 @@ def check_output_dir(out: str | os.PathLike[str], owns: tuple[str, ...] | None =
     OutputError
         When ``out`` is an existing file or a symbolic link, a folder that holds any file its
         manifest does not list (the user's own, or an older version's output), or its nearest
-        existing parent is not writable. ``owns`` is accepted for the callers that name what
-        a stage writes; the manifest decides.
+        existing parent is not writable.
     """
     out = Path(out)
     if out.is_symlink():
         raise OutputError(f"{out}: is a symbolic link; give the folder it points to")
     if out.exists() and not out.is_dir():
         raise OutputError(f"{out}: is a file, not a folder")
-    if out.is_dir() and (foreign := foreign_files(out)):
+    if out.is_dir() and (foreign := foreign_files(out, limit=2)):
         raise _foreign_error(out, foreign)
     parent = out.parent
     while not parent.exists():
@@ -170,7 +176,7 @@ def _aside_name(out: Path) -> Path:
 
 def _ours_whole(folder: Path) -> bool:
     return folder.is_dir() and not folder.is_symlink() and written_files(folder) is not None \
-        and not foreign_files(folder)
+        and not foreign_files(folder, limit=1)
 
 
 def _restore_aside(out: Path) -> None:
@@ -184,7 +190,7 @@ def _restore_aside(out: Path) -> None:
 
 
 @contextlib.contextmanager
-def staged_dir(out: str | os.PathLike[str], owns: tuple[str, ...] = ()) -> Iterator[Path]:
+def staged_dir(out: str | os.PathLike[str]) -> Iterator[Path]:
     """Yield a temporary folder; on success it replaces ``out`` as a whole.
 
     Only a folder of uavarm's is replaced: an existing ``out`` must be empty or hold nothing
@@ -209,7 +215,7 @@ def staged_dir(out: str | os.PathLike[str], owns: tuple[str, ...] = ()) -> Itera
         raise OutputError(f"{out}: is a symbolic link; give the folder it points to")
     if out.exists() and not out.is_dir():
         raise OutputError(f"{out}: is a file, not a folder")
-    if out.is_dir() and (foreign := foreign_files(out)):
+    if out.is_dir() and (foreign := foreign_files(out, limit=2)):
         raise _foreign_error(out, foreign)
     old = _aside_name(out)
     try:
@@ -318,7 +324,7 @@ def write_plan(sp, out: str | os.PathLike[str], figures: dict[str, Any],
         geo = GeoReference(*home, heading_deg)
     except InvalidParameterError as exc:
         raise OutputError(f"home/heading: {exc}") from None
-    with staged_dir(out, owns=PLAN_FILES) as tmp:
+    with staged_dir(out) as tmp:
         traj, res = sp.trajectory, sp.result
         traj.to_csv(tmp / "trajectory.csv")
         write_csv(traj, tmp / "base_plan.csv")
@@ -333,7 +339,6 @@ def write_plan(sp, out: str | os.PathLike[str], figures: dict[str, Any],
 
 # ---------------------------------------------------------------------- recorded runs
 #: The files that show a folder is a run (``uavarm track --out``).
-RUN_FILES = ("run.csv", "run.json")
 
 
 def run_columns(n_arm: int) -> list[str]:
@@ -394,7 +399,7 @@ def write_run(out: str | os.PathLike[str], runs: dict[str, tuple[Any, dict[str, 
     """Write the runs ``{name: (sim, meta)}`` into ``out`` (replaced whole; a folder that no
     stage wrote is refused): one ``run`` gives ``run.csv``, ``run_events.csv``, ``run.json``;
     several give those files per name, and ``summary.json`` when ``summary`` is given."""
-    with staged_dir(out, owns=RUN_FILES) as tmp:
+    with staged_dir(out) as tmp:
         for name, (sim, meta) in runs.items():
             write_run_files(tmp, name, sim, meta)
         if summary is not None:

@@ -10,6 +10,7 @@ import argparse
 import json
 import math
 import os
+import re
 import sys
 from collections.abc import Sequence
 from dataclasses import replace
@@ -236,7 +237,6 @@ def cmd_plan(args: argparse.Namespace) -> int:
 
     from uavarm.artifacts import (
         DEFAULT_HOME,
-        PLAN_FILES,
         check_output_dir,
         dumps,
         output_path,
@@ -247,8 +247,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
 
     scenario = _scenario(args)
     out = check_output_dir(args.out if args.out else
-                           output_path("runs", scenario.name, "plan"),
-                           owns=PLAN_FILES)
+                           output_path("runs", scenario.name, "plan"))
     _say(args, f"planning {scenario.name} ...")
     began = time.perf_counter()
     robot = scenario.load_robot()
@@ -684,11 +683,11 @@ def cmd_instability(args: argparse.Namespace) -> int:
 
 def _run_out(args: argparse.Namespace) -> Path | None:
     """``--out`` of a run, checked before any work (None: no files)."""
-    from uavarm.artifacts import RUN_FILES, check_output_dir
+    from uavarm.artifacts import check_output_dir
 
     if not args.out:
         return None
-    return check_output_dir(args.out, owns=RUN_FILES)
+    return check_output_dir(args.out)
 
 
 def _study_arguments(p: argparse.ArgumentParser, what: str) -> None:
@@ -1380,8 +1379,6 @@ def build_parser() -> argparse.ArgumentParser:
 def _one_line(exc: BaseException) -> str:
     """The message of ``exc`` on one line (a message that spans lines is joined with "; "), a
     number of more than 20 digits shown by its size, and the whole at most 2000 characters."""
-    import re
-
     text = "; ".join(part.strip() for part in str(exc).splitlines() if part.strip())
     text = re.sub(r"\d{21,}", lambda m: f"<a number of {len(m.group())} digits>", text)
     if len(text) > 2000:

@@ -30,9 +30,6 @@ from uavarm.artifacts import check_output_dir, dumps, plan_figures, staged_dir
 from uavarm.errors import UavarmError
 from uavarm.scenario import Scenario
 
-#: The files that show a folder is a report (one written before folders carried a marker).
-REPORT_FILES = ("index.md", "metrics.json")
-
 #: How the report names each initial Q of the learner.
 INITIAL_Q_NAMES = {"zero": "zero", "lookahead": "model-based warm start (look-ahead)"}
 
@@ -716,11 +713,11 @@ def write_report(scenario: Scenario, out: str | os.PathLike[str],
         When ``out`` cannot be written (checked before any work).
     """
     opts = options or ReportOptions()
-    out = check_output_dir(out, owns=REPORT_FILES)
+    out = check_output_dir(out)
     result = ReportResult(out)
     began = time.perf_counter()
     ctx: dict[str, Any] = {"metrics": {}}
-    with staged_dir(out, owns=REPORT_FILES) as tmp, _closing(ctx):
+    with staged_dir(out) as tmp, _closing(ctx):
         w = _Writer(tmp, scenario)
         stages = {k: v for k, v in STAGES.items() if opts.full or k not in FULL_ONLY}
         for k, (name, (stage, needs)) in enumerate(stages.items(), start=1):

@@ -16,6 +16,7 @@ meshcat pulls in IPython, pyzmq, tornado and pyngrok, which the default install 
 from __future__ import annotations
 
 import asyncio
+import errno
 import socket
 import threading
 import time
@@ -106,7 +107,7 @@ def check_port(port: int, host: str = LOOPBACK) -> None:
         try:
             s.bind((host, port))
         except OSError as exc:
-            if exc.errno == 98:  # EADDRINUSE
+            if exc.errno == errno.EADDRINUSE:
                 raise ViewerError(f"port {port} on {host} is in use; give another with "
                                   f"--port") from None
             raise ViewerError(f"--host {host}: cannot listen there ({exc.strerror or exc})"

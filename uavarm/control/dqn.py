@@ -231,6 +231,7 @@ def load_agent(path: str | os.PathLike, scenario, base, robot=None, name: str = 
         s = DqnSettings.from_dict(meta["settings"])
     except (ValueError, KeyError, TypeError, AttributeError, LearningError) as exc:
         raise UavarmError(f"{meta_path}: not an agent's description ({exc})") from None
+    robot = robot if robot is not None else scenario.load_robot()  # once, for both below
     arm = policy_controller(None, scenario, base, s, robot=robot, name=name)
     size = arm.observe.size
     if meta.get("observation_size") != size:

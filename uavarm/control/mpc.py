@@ -622,7 +622,7 @@ def _compile(functions: list[ca.Function], robot: tuple[str, bytes], folder: Pat
         return None, "no C compiler found: the SX virtual machine solves the MPC"
     unsafe = _not_private(folder)
     if unsafe:  # whoever can write the folder would choose the code this process runs
-        folder, keep = Path(tempfile.mkdtemp(prefix="uavarm-mpc-")), 0
+        folder = Path(tempfile.mkdtemp(prefix="uavarm-mpc-"))
     with tempfile.TemporaryDirectory() as tmp:
         cg = ca.CodeGenerator("arm_mpc_nlp.c", {})
         for f in functions:
